@@ -1,0 +1,70 @@
+"""Opening the CAN bus: the one transport seam, python-can's BusABC.
+
+Precedence, as python-can itself resolves it: command-line flags, then the
+CAN_INTERFACE / CAN_CHANNEL environment variables, then python-can's config file.
+Where none names an interface, `socketcan` on `vcan0` if this kernel has it, else
+python-can's `udp_multicast` on loopback, which crosses processes on a machine without CAN.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+from typing import Any
+
+import can
+import can.util
+
+VCAN_CHANNEL = "vcan0"
+# python-can's own IPv4 default group; every run that may overlap another should pass its own.
+DEFAULT_UDP_GROUP = "239.74.163.2"
+
+
+class BusOpenError(RuntimeError):
+    """The bus could not be opened; the message is one line for the user."""
+
+
+def has_vcan(channel: str = VCAN_CHANNEL) -> bool:
+    return os.path.exists(f"/sys/class/net/{channel}")
+
+
+def resolve_bus_config(interface: str | None = None, channel: str | None = None) -> dict[str, Any]:
+    """The bus settings after flags, environment, config file and our fallback."""
+    given = {k: v for k, v in {"interface": interface, "channel": channel}.items() if v}
+    if not _configured_interface(given):
+        given["interface"] = "socketcan" if has_vcan() else "udp_multicast"
+    try:
+        config = dict(can.util.load_config(config=given))
+    except can.CanInterfaceNotImplementedError as exc:
+        raise BusOpenError(f"bad CAN bus configuration: {exc}") from None
+    if not config.get("channel"):
+        config["channel"] = VCAN_CHANNEL if config["interface"] == "socketcan" else DEFAULT_UDP_GROUP
+    return config
+
+
+def _configured_interface(given: dict[str, Any]) -> str | None:
+    return (
+        given.get("interface")
+        or os.environ.get("CAN_INTERFACE")
+        or can.util.load_file_config().get("interface")
+        or can.util.load_file_config().get("bustype")
+    )
+
+
+def open_bus(config: dict[str, Any]) -> can.BusABC:
+    """A python-can bus for `config` (from resolve_bus_config), or BusOpenError."""
+    try:
+        return can.Bus(**config)
+    except (can.CanError, OSError, ValueError, ImportError) as exc:
+        where = f"{config.get('interface')}:{config.get('channel')}"
+        raise BusOpenError(f"cannot open CAN bus {where}: {exc}") from None
+
+
+def describe(config: dict[str, Any]) -> str:
+    return f"{config.get('interface')}:{config.get('channel')}"
+
+
+def fresh_udp_group(rng: random.Random | None = None) -> str:
+    """A random administratively scoped IPv4 group, so concurrent runs never hear each other."""
+    rng = rng or random.SystemRandom()
+    return f"239.{rng.randint(1, 254)}.{rng.randint(1, 254)}.{rng.randint(1, 254)}"

@@ -1,0 +1,60 @@
+"""What both daemons share: the bus flags, logging to stderr, and a clean stop on signals."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+EXIT_OK = 0
+EXIT_RUN_FAILED = 1  # the run started but ended in a fault (for example silent drives)
+EXIT_BAD_CONFIG = 2
+EXIT_NO_BUS = 3
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+    """--interface/--channel on top of python-can's own config (file, CAN_INTERFACE, CAN_CHANNEL)."""
+    group = parser.add_argument_group("bus")
+    group.add_argument("-i", "--interface", help="python-can interface (socketcan, udp_multicast, virtual, ...)")
+    group.add_argument("-c", "--channel", help="channel: vcan0, or a multicast group for udp_multicast")
+    parser.add_argument("--log-level", default="INFO", help="logging level on stderr (default INFO)")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
+
+
+def setup_logging(level: str, name: str) -> None:
+    logging.basicConfig(
+        stream=sys.stderr,
+        level=getattr(logging, level.upper(), logging.INFO),
+        format=f"%(asctime)s {name} %(levelname)s %(message)s",
+    )
+
+
+class StopFlag:
+    """Set by SIGINT or SIGTERM; loops poll it, so the daemon stops between cycles."""
+
+    def __init__(self) -> None:
+        self.signal_name: str | None = None
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._handle)
+
+    def _handle(self, signum: int, _frame: Any) -> None:
+        self.signal_name = signal.Signals(signum).name
+
+    def __call__(self) -> bool:
+        return self.signal_name is not None
+
+
+def fail(program: str, message: str, code: int) -> int:
+    """One clear line on stderr, and the exit status to return."""
+    print(f"{program}: error: {message}", file=sys.stderr, flush=True)
+    return code
+
+
+def write_json(path: str | Path, data: dict) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")

@@ -1,0 +1,119 @@
+"""The controller's view of the bus: roles in, roles out, signals by name through the DBC."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Callable
+
+import can
+
+from canwire.codec import BusCodec, Rx, RxError
+from controller.config import ControllerConfig
+
+log = logging.getLogger("canrig.controller")
+
+
+@dataclass
+class CycleFeedback:
+    """The valid frames one cycle brought, by role."""
+
+    statuswords: dict[str, int] = field(default_factory=dict)
+    sensors: dict[str, float] = field(default_factory=dict)
+    evaluation: dict[str, float] = field(default_factory=dict)
+    emergencies: list[tuple[str, int, int]] = field(default_factory=list)  # (role, code, register)
+
+
+class ControllerBus:
+    def __init__(self, config: ControllerConfig, bus: can.BusABC):
+        self.config = config
+        self.bus = bus
+        self.codec = BusCodec(
+            config.db, config.rx_messages(), config.tx_messages(), config.counter_signal, config.crc_signal
+        )
+        self._route: dict[str, Callable[[CycleFeedback, Rx], None]] = {}
+        for role, d in config.drives.items():
+            self._route[d.feedback_message] = self._statusword_handler(role, d.statusword_signal)
+            self._route[d.emcy_message] = self._emcy_handler(role)
+            self._route[d.heartbeat_message] = self._heartbeat_handler(role)
+        for role, ref in config.sensors.items():
+            self._route[ref.message] = self._value_handler("sensors", role, ref.signal)
+        for role, ref in config.evaluation.items():
+            self._route[ref.message] = self._value_handler("evaluation", role, ref.signal)
+        self.heartbeats: dict[str, int] = {}  # role -> last NMT state
+
+    # ---- out -----------------------------------------------------------------------
+
+    def send_sync(self) -> None:
+        self._send(self.codec.encode(self.config.sync_message, {}))
+
+    def send_commands(self, commands: dict[str, tuple[int, float]]) -> None:
+        """commands: role -> (controlword, setpoint in SI units)."""
+        for role, (controlword, setpoint) in commands.items():
+            d = self.config.drives[role]
+            frame = self.codec.encode(
+                d.command_message, {d.controlword_signal: controlword, d.setpoint_signal: setpoint}
+            )
+            self._send(frame)
+
+    def _send(self, frame: can.Message) -> None:
+        try:
+            self.bus.send(frame)
+        except can.CanError as exc:
+            self.codec.stats.errors["tx_failed"] += 1
+            log.warning("send of 0x%x failed: %s", frame.arbitration_id, exc)
+
+    # ---- in ------------------------------------------------------------------------
+
+    def collect(self, deadline: float, clock: Callable[[], float]) -> CycleFeedback:
+        """Receive until every drive and sensor has answered, or the clock passes `deadline`."""
+        feedback = CycleFeedback()
+        while not self.is_complete(feedback):
+            remaining = deadline - clock()
+            if remaining <= 0:
+                break
+            frame = self.bus.recv(timeout=remaining)
+            if frame is not None:
+                self.receive(frame, feedback)
+        return feedback
+
+    def receive(self, frame: can.Message, feedback: CycleFeedback) -> None:
+        decoded = self.codec.decode(frame)
+        if isinstance(decoded, RxError):
+            log.debug("rejected frame 0x%x: %s", frame.arbitration_id, decoded.value)
+        elif decoded is not None:
+            self._route[decoded.name](feedback, decoded)
+
+    def is_complete(self, feedback: CycleFeedback) -> bool:
+        return len(feedback.statuswords) == len(self.config.drives) and len(feedback.sensors) == len(
+            self.config.sensors
+        )
+
+    # ---- routing -------------------------------------------------------------------
+
+    def _statusword_handler(self, role: str, signal: str) -> Callable[[CycleFeedback, Rx], None]:
+        def handle(feedback: CycleFeedback, rx: Rx) -> None:
+            feedback.statuswords[role] = int(rx.signals[signal])
+
+        return handle
+
+    def _value_handler(self, kind: str, role: str, signal: str) -> Callable[[CycleFeedback, Rx], None]:
+        def handle(feedback: CycleFeedback, rx: Rx) -> None:
+            getattr(feedback, kind)[role] = float(rx.signals[signal])
+
+        return handle
+
+    def _emcy_handler(self, role: str) -> Callable[[CycleFeedback, Rx], None]:
+        code, register = self.config.emcy_code_signal, self.config.emcy_register_signal
+
+        def handle(feedback: CycleFeedback, rx: Rx) -> None:
+            feedback.emergencies.append((role, int(rx.signals[code]), int(rx.signals[register])))
+            log.warning("EMCY from %s: code 0x%04x register 0x%02x", role, rx.signals[code], rx.signals[register])
+
+        return handle
+
+    def _heartbeat_handler(self, role: str) -> Callable[[CycleFeedback, Rx], None]:
+        def handle(_feedback: CycleFeedback, rx: Rx) -> None:
+            self.heartbeats[role] = int(rx.signals[self.config.nmt_state_signal])
+
+        return handle

@@ -1,0 +1,231 @@
+"""The controller's rig config: roles mapped to DBC messages and signals, laws and scenario."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cantools
+
+from canwire.codec import load_dbc, message_by_name, require_signal
+from canwire.config import ConfigError, Section, load_toml
+from controller.models.fine_stage import FineStageModelParams
+
+ACTUATOR_ROLES = ("f_x1", "f_x2", "tau_y")
+SENSOR_ROLES = ("x_m", "theta_y")
+DECOUPLING_MODES = ("thrust_distribution", "precompensator")
+
+
+@dataclass(frozen=True)
+class DriveRole:
+    role: str
+    command_message: str
+    controlword_signal: str
+    setpoint_signal: str
+    feedback_message: str
+    statusword_signal: str
+    emcy_message: str
+    heartbeat_message: str
+
+
+@dataclass(frozen=True)
+class SignalRef:
+    message: str
+    signal: str
+
+
+@dataclass(frozen=True)
+class Timing:
+    period_s: float
+    feedback_timeout_s: float
+    lockstep_feedback_timeout_s: float
+    stale_feedback_cycles: int
+    startup_timeout_s: float
+    enable_timeout_cycles: int
+    analysis_loop_delay_s: float
+
+
+@dataclass(frozen=True)
+class Actuation:
+    L_fx1: float
+    L_fx2: float
+    decoupling: str
+    L_fx: float
+    precompensator_physical_L_fx: float
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    bandwidth_hz: float
+    limit: float
+
+
+@dataclass(frozen=True)
+class StepScenario:
+    step_m: float
+    step_at_s: float
+    duration_s: float
+    x_settle_band: float
+    theta_settle_band_rad: float
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    path: Path
+    db: cantools.database.can.Database
+    model: FineStageModelParams
+    counter_signal: str
+    crc_signal: str
+    nmt_state_signal: str
+    emcy_code_signal: str
+    emcy_register_signal: str
+    timing: Timing
+    bitrate: int
+    sync_message: str
+    actuation: Actuation
+    loop_x: LoopConfig
+    loop_theta: LoopConfig
+    drives: dict[str, DriveRole]
+    sensors: dict[str, SignalRef]
+    evaluation: dict[str, SignalRef]
+    scenario: StepScenario
+
+    def rx_messages(self) -> list[str]:
+        names = [m for d in self.drives.values() for m in (d.feedback_message, d.emcy_message, d.heartbeat_message)]
+        return names + [s.message for s in self.sensors.values()] + [e.message for e in self.evaluation.values()]
+
+    def tx_messages(self) -> list[str]:
+        return [self.sync_message] + [d.command_message for d in self.drives.values()]
+
+
+def load_controller_config(path: str | Path, **overrides: float | str) -> ControllerConfig:
+    """Read and check the config; overrides replace actuation/timing keys (e.g. L_fx, period_s)."""
+    top = load_toml(path)
+    conventions, e2e = top.section("conventions"), top.section("e2e")
+    config = ControllerConfig(
+        path=top.path,
+        db=_load_db(top),
+        model=_load_model(top),
+        counter_signal=e2e.get("counter_signal", str),
+        crc_signal=e2e.get("crc_signal", str),
+        nmt_state_signal=conventions.get("nmt_state_signal", str),
+        emcy_code_signal=conventions.get("emcy_code_signal", str),
+        emcy_register_signal=conventions.get("emcy_register_signal", str),
+        timing=_timing(top.section("timing"), overrides),
+        bitrate=top.section("bus").positive("bitrate", int),
+        sync_message=top.section("sync").get("message", str),
+        actuation=_actuation(top.section("actuation"), overrides),
+        loop_x=_loop(top.section("loops").section("x")),
+        loop_theta=_loop(top.section("loops").section("theta_y")),
+        drives={role: _drive(role, top.section("drives").section(role)) for role in ACTUATOR_ROLES},
+        sensors={role: _signal(top.section("sensors").section(role)) for role in SENSOR_ROLES},
+        evaluation=_evaluation(top),
+        scenario=_scenario(top.section("scenario"), overrides),
+    )
+    _check_against_dbc(config, top)
+    return config
+
+
+def _load_db(top: Section) -> cantools.database.can.Database:
+    try:
+        return load_dbc(str(top.path_to("dbc")))
+    except ValueError as exc:
+        raise top.error("dbc", str(exc)) from None
+
+
+def _load_model(top: Section) -> FineStageModelParams:
+    plant_file = load_toml(top.path_to("plant"))
+    try:
+        return FineStageModelParams.from_mapping(plant_file.values)
+    except ValueError as exc:
+        raise ConfigError(f"{plant_file.path}: {exc}") from None
+
+
+def _timing(s: Section, overrides: dict) -> Timing:
+    return Timing(
+        period_s=float(overrides.get("period_s") or s.positive("period_s")),
+        feedback_timeout_s=float(overrides.get("feedback_timeout_s") or s.positive("feedback_timeout_s")),
+        lockstep_feedback_timeout_s=s.positive("lockstep_feedback_timeout_s"),
+        stale_feedback_cycles=s.positive("stale_feedback_cycles", int),
+        startup_timeout_s=s.positive("startup_timeout_s"),
+        enable_timeout_cycles=s.positive("enable_timeout_cycles", int),
+        analysis_loop_delay_s=s.get("analysis_loop_delay_s", float),
+    )
+
+
+def _actuation(s: Section, overrides: dict) -> Actuation:
+    return Actuation(
+        L_fx1=s.get("L_fx1", float),
+        L_fx2=s.get("L_fx2", float),
+        decoupling=str(overrides.get("decoupling") or s.choice("decoupling", DECOUPLING_MODES)),
+        L_fx=float(overrides["L_fx"]) if overrides.get("L_fx") is not None else s.get("L_fx", float),
+        precompensator_physical_L_fx=s.get("precompensator_physical_L_fx", float),
+    )
+
+
+def _loop(s: Section) -> LoopConfig:
+    return LoopConfig(bandwidth_hz=s.positive("bandwidth_hz"), limit=s.positive("limit"))
+
+
+def _drive(role: str, s: Section) -> DriveRole:
+    command, feedback = s.section("command"), s.section("feedback")
+    return DriveRole(
+        role=role,
+        command_message=command.get("message", str),
+        controlword_signal=command.get("controlword", str),
+        setpoint_signal=command.get("setpoint", str),
+        feedback_message=feedback.get("message", str),
+        statusword_signal=feedback.get("statusword", str),
+        emcy_message=s.get("emcy", str),
+        heartbeat_message=s.get("heartbeat", str),
+    )
+
+
+def _signal(s: Section) -> SignalRef:
+    return SignalRef(message=s.get("message", str), signal=s.get("signal", str))
+
+
+def _evaluation(top: Section) -> dict[str, SignalRef]:
+    if "evaluation" not in top.values:
+        return {}
+    evaluation = top.section("evaluation")
+    return {role: _signal(evaluation.section(role)) for role in SENSOR_ROLES if role in evaluation.values}
+
+
+def _scenario(s: Section, overrides: dict) -> StepScenario:
+    return StepScenario(
+        step_m=s.get("step_m", float),
+        step_at_s=s.get("step_at_s", float),
+        duration_s=float(overrides.get("duration_s") or s.positive("duration_s")),
+        x_settle_band=s.positive("x_settle_band"),
+        theta_settle_band_rad=s.positive("theta_settle_band_rad"),
+    )
+
+
+def _check_against_dbc(config: ControllerConfig, top: Section) -> None:
+    db = config.db
+    try:
+        for name in config.rx_messages() + config.tx_messages():
+            message_by_name(db, name)
+        for d in config.drives.values():
+            require_signal(db, d.command_message, d.controlword_signal)
+            require_signal(db, d.command_message, d.setpoint_signal)
+            require_signal(db, d.feedback_message, d.statusword_signal)
+            require_signal(db, d.emcy_message, config.emcy_code_signal)
+            require_signal(db, d.heartbeat_message, config.nmt_state_signal)
+        for ref in list(config.sensors.values()) + list(config.evaluation.values()):
+            require_signal(db, ref.message, ref.signal)
+        _require_limit(db, config.drives["f_x1"], config.loop_x.limit)
+        _require_limit(db, config.drives["f_x2"], config.loop_x.limit)
+        _require_limit(db, config.drives["tau_y"], config.loop_theta.limit)
+    except ValueError as exc:
+        raise ConfigError(f"{config.path}: DBC {top.values['dbc']} does not match: {exc}") from None
+
+
+def _require_limit(db: cantools.database.can.Database, drive: DriveRole, limit: float) -> None:
+    sig = message_by_name(db, drive.command_message).get_signal_by_name(drive.setpoint_signal)
+    if sig.maximum is not None and limit > sig.maximum or sig.minimum is not None and -limit < sig.minimum:
+        raise ValueError(
+            f"{drive.command_message}.{drive.setpoint_signal} range [{sig.minimum}, {sig.maximum}] "
+            f"cannot carry the command limit {limit}"
+        )

@@ -1,0 +1,75 @@
+"""Step-response and timing metrics from a run's trace: plain numbers for the results JSON."""
+
+from __future__ import annotations
+
+import math
+import statistics
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from canwire.busload import bus_load_percent
+
+
+def settling_time(t: np.ndarray, y: np.ndarray, target: float, band: float, start: float) -> float | None:
+    """Time from `start` after which |y - target| stays within `band`; None if it never does."""
+    after = t >= start
+    outside = np.flatnonzero(after & (np.abs(y - target) > band))
+    if outside.size == 0:
+        return 0.0
+    last = outside[-1]
+    if last + 1 >= t.size:
+        return None  # still outside at the end of the run
+    return float(t[last + 1] - start)
+
+
+def step_metrics(t: Sequence[float], y: Sequence[float], step: float, step_at: float, band_fraction: float) -> dict:
+    """Overshoot (% of the step) and settling time into +-band_fraction of the step."""
+    t, y = np.asarray(t), np.asarray(y)
+    after = t >= step_at
+    if not np.any(after & np.isfinite(y)):
+        return {"overshoot_percent": None, "settling_time_s": None, "final_error": None}
+    peak = float(np.nanmax(y[after]))
+    return {
+        "overshoot_percent": max(0.0, (peak - step) / step * 100.0),
+        "settling_time_s": settling_time(t, y, step, band_fraction * abs(step), step_at),
+        "final_error": float(y[-1] - step),
+    }
+
+
+def regulation_metrics(t: Sequence[float], y: Sequence[float], start: float, band: float) -> dict:
+    """Peak |y| after `start` and the time it takes to stay within +-band of zero."""
+    t, y = np.asarray(t), np.asarray(y)
+    after = (t >= start) & np.isfinite(y)
+    if not np.any(after):
+        return {"peak": None, "peak_time_s": None, "settling_time_s": None}
+    index = int(np.argmax(np.where(after, np.abs(y), -1.0)))
+    return {
+        "peak": float(abs(y[index])),
+        "peak_time_s": float(t[index] - start),
+        "settling_time_s": settling_time(t, y, 0.0, band, start),
+    }
+
+
+def distribution(values: Sequence[float]) -> dict | None:
+    """p50/p99/max of a sample (seconds), or None if empty."""
+    if not values:
+        return None
+    ordered = sorted(values)
+    return {
+        "p50": statistics.median(ordered),
+        "p99": ordered[min(len(ordered) - 1, math.ceil(0.99 * len(ordered)) - 1)],
+        "max": ordered[-1],
+        "mean": statistics.fmean(ordered),
+        "count": len(ordered),
+    }
+
+
+def bus_load(
+    frame_counts: Mapping[str, int], frame_shape: Mapping[str, tuple[int, bool]], duration_s: float, bitrate: int
+) -> float:
+    """Percent load of the frames counted per message, with worst-case bit stuffing."""
+    shapes: dict[tuple[int, bool], int] = {}
+    for name, count in frame_counts.items():
+        shapes[frame_shape[name]] = shapes.get(frame_shape[name], 0) + count
+    return bus_load_percent(shapes, duration_s, bitrate)

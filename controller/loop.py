@@ -1,0 +1,277 @@
+"""The controller's one scheduler: SYNC starts each cycle, on absolute deadlines.
+
+A cycle is: wait for the deadline (realtime only), send SYNC, collect the drives' and
+sensors' answers, compute, send the commands. The run goes through four phases:
+connect (every node answers a SYNC), enable (CiA 402 sequence), closed loop (the scenario),
+disable. Time inside the laws is the cycle count times the period, in both pacings.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Protocol
+
+from controller.bus_io import ControllerBus, CycleFeedback
+from controller.config import ControllerConfig
+from controller.drive_master import (
+    DriveStatus,
+    controlword_towards_disabled,
+    controlword_towards_enabled,
+    drive_status,
+    is_disabled,
+)
+
+log = logging.getLogger("canrig.controller")
+
+NAN = float("nan")
+
+
+class Pacing(enum.Enum):
+    REALTIME = "realtime"
+    LOCKSTEP = "lockstep"
+
+
+class Outcome(enum.Enum):
+    COMPLETED = "completed"
+    STOPPED = "stopped"  # SIGINT/SIGTERM: drives disabled, results written
+    NO_ANSWER = "no_answer"  # some node never answered SYNC at start
+    ENABLE_FAILED = "enable_failed"
+    FEEDBACK_LOST = "feedback_lost"  # stale feedback beyond the configured hold
+    DRIVE_FAULT = "drive_fault"
+
+
+class Law(Protocol):
+    def reset(self) -> None: ...
+
+    def update(self, t: float, references: dict[str, float], measurements: dict[str, float]) -> dict[str, float]: ...
+
+
+class Reference(Protocol):
+    def __call__(self, t: float) -> dict[str, float]: ...
+
+
+@dataclass
+class Trace:
+    """One row per closed-loop cycle; NaN where a value did not arrive."""
+
+    t: list[float] = field(default_factory=list)
+    references: dict[str, list[float]] = field(default_factory=dict)
+    measured: dict[str, list[float]] = field(default_factory=dict)
+    true: dict[str, list[float]] = field(default_factory=dict)
+    commands: dict[str, list[float]] = field(default_factory=dict)
+    fresh: list[bool] = field(default_factory=list)
+
+    def append(self, t: float, refs: dict, measured: dict, true: dict, commands: dict, fresh: bool) -> None:
+        self.t.append(t)
+        self.fresh.append(fresh)
+        for store, values in ((self.references, refs), (self.measured, measured), (self.true, true)):
+            for key, value in values.items():
+                store.setdefault(key, []).append(value)
+        for key, value in commands.items():
+            self.commands.setdefault(key, []).append(value)
+
+
+@dataclass
+class CycleTiming:
+    """Wall-clock facts of each cycle, for the results' cycle-time statistics."""
+
+    sync_lateness_s: list[float] = field(default_factory=list)  # SYNC sent - deadline (realtime)
+    cycle_busy_s: list[float] = field(default_factory=list)  # commands sent - cycle start
+    deadline_misses: int = 0  # commands went out after the next cycle's deadline
+    incomplete_feedback: int = 0
+    wall_s: float = 0.0
+    cycles: int = 0
+
+
+@dataclass
+class RunResult:
+    outcome: Outcome
+    reason: str
+    trace: Trace
+    timing: CycleTiming
+    emergencies: list[tuple[str, int, int]]
+
+
+class ControlLoop:
+    def __init__(
+        self,
+        config: ControllerConfig,
+        bus: ControllerBus,
+        law: Law,
+        reference: Reference,
+        pacing: Pacing,
+        should_stop: Callable[[], bool] = lambda: False,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ):
+        self.config = config
+        self.bus = bus
+        self.law = law
+        self.reference = reference
+        self.pacing = pacing
+        self.should_stop = should_stop
+        self.clock = clock
+        self.sleep = sleep
+        self.period = config.timing.period_s
+        self.trace = Trace()
+        self.timing = CycleTiming()
+        self.emergencies: list[tuple[str, int, int]] = []
+        self._statuses = {role: DriveStatus.UNKNOWN for role in config.drives}
+        self._controlwords = {role: 0 for role in config.drives}
+        self._k = 0  # cycles since the loop started
+        self._t0 = 0.0
+
+    # ---- phases --------------------------------------------------------------------
+
+    def run(self) -> RunResult:
+        self._t0 = self.clock()
+        outcome, reason = self._connect()
+        if outcome is None:
+            outcome, reason = self._enable()
+        if outcome is None:
+            outcome, reason = self._closed_loop()
+        if outcome is Outcome.FEEDBACK_LOST:
+            self._disable(self.config.timing.stale_feedback_cycles, wait_s=self.period)
+        elif outcome is not Outcome.NO_ANSWER:
+            self._disable(self.config.timing.enable_timeout_cycles)
+        self.timing.wall_s = self.clock() - self._t0
+        log.info("run %s: %s", outcome.value, reason)
+        return RunResult(outcome, reason, self.trace, self.timing, self.emergencies)
+
+    def _connect(self) -> tuple[Outcome | None, str]:
+        cycles = max(1, round(self.config.timing.startup_timeout_s / max(self.period, 0.05)))
+        for _ in range(cycles):
+            if self.should_stop():
+                return Outcome.STOPPED, "stop requested while connecting"
+            feedback = self._cycle(self._idle_commands, wait_s=max(self.period, 0.05))
+            if self.bus.is_complete(feedback):
+                log.info("all nodes answer SYNC; heartbeats: %s", self.bus.heartbeats)
+                return None, ""
+        missing = self._missing(feedback)
+        return Outcome.NO_ANSWER, f"no answer to SYNC from {', '.join(missing)} within {self.config.timing.startup_timeout_s} s"
+
+    def _enable(self) -> tuple[Outcome | None, str]:
+        for _ in range(self.config.timing.enable_timeout_cycles):
+            if self.should_stop():
+                return Outcome.STOPPED, "stop requested while enabling"
+            self._cycle(self._enable_commands)
+            if all(s is DriveStatus.OPERATION_ENABLED for s in self._statuses.values()):
+                log.info("all drives operation enabled")
+                return None, ""
+        return Outcome.ENABLE_FAILED, f"drives not enabled: {self._status_text()}"
+
+    def _closed_loop(self) -> tuple[Outcome, str]:
+        self.law.reset()
+        n_cycles = round(self.config.scenario.duration_s / self.period)
+        held: dict[str, float] = {role: 0.0 for role in self.config.drives}
+        stale = 0
+        for i in range(n_cycles):
+            if self.should_stop():
+                return Outcome.STOPPED, "stop requested during the scenario"
+            t = i * self.period
+            feedback = self._cycle(lambda fb: self._closed_loop_commands(t, fb, held))
+            complete = self.bus.is_complete(feedback)
+            stale = 0 if complete else stale + 1
+            if stale > self.config.timing.stale_feedback_cycles:
+                return Outcome.FEEDBACK_LOST, (
+                    f"no valid feedback from {', '.join(self._missing(feedback))} for {stale} cycles"
+                )
+            faulted = [r for r, s in self._statuses.items() if s in (DriveStatus.FAULT, DriveStatus.FAULT_REACTION_ACTIVE)]
+            if faulted:
+                return Outcome.DRIVE_FAULT, f"drive fault on {', '.join(faulted)}"
+        return Outcome.COMPLETED, f"{n_cycles} closed-loop cycles"
+
+    def _disable(self, max_cycles: int, wait_s: float | None = None) -> None:
+        """Zero setpoints and walk the drives to disabled; bounded, as the drives may be gone."""
+        for _ in range(max_cycles):
+            self._cycle(self._disable_commands, wait_s)
+            if all(is_disabled(s) for s in self._statuses.values()):
+                log.info("all drives disabled")
+                return
+        log.warning("drives did not confirm disable: %s", self._status_text())
+
+    # ---- commands per phase --------------------------------------------------------
+
+    def _idle_commands(self, _feedback: CycleFeedback) -> dict[str, tuple[int, float]]:
+        return {}
+
+    def _enable_commands(self, _feedback: CycleFeedback) -> dict[str, tuple[int, float]]:
+        return {
+            role: (controlword_towards_enabled(status, self._controlwords[role]), 0.0)
+            for role, status in self._statuses.items()
+        }
+
+    def _disable_commands(self, _feedback: CycleFeedback) -> dict[str, tuple[int, float]]:
+        return {role: (controlword_towards_disabled(status), 0.0) for role, status in self._statuses.items()}
+
+    def _closed_loop_commands(
+        self, t: float, feedback: CycleFeedback, held: dict[str, float]
+    ) -> dict[str, tuple[int, float]]:
+        references = self.reference(t)
+        fresh = self.bus.is_complete(feedback)
+        if fresh:
+            held.update(self.law.update(t, references, feedback.sensors))
+        # else: hold the last command (stale feedback never reaches the law)
+        measured = {role: feedback.sensors.get(role, NAN) for role in self.config.sensors}
+        true = {role: feedback.evaluation.get(role, NAN) for role in self.config.evaluation}
+        self.trace.append(t, references, measured, true, dict(held), fresh)
+        return {role: (self._controlwords_enabled(), value) for role, value in held.items()}
+
+    @staticmethod
+    def _controlwords_enabled() -> int:
+        return controlword_towards_enabled(DriveStatus.OPERATION_ENABLED, 0)
+
+    # ---- one cycle -----------------------------------------------------------------
+
+    def _cycle(
+        self,
+        commands_for: Callable[[CycleFeedback], dict[str, tuple[int, float]]],
+        wait_s: float | None = None,
+    ) -> CycleFeedback:
+        deadline = self._t0 + self._k * self.period
+        if self.pacing is Pacing.REALTIME:
+            self._sleep_until(deadline)
+        start = self.clock()
+        self.bus.send_sync()
+        if self.pacing is Pacing.REALTIME:
+            self.timing.sync_lateness_s.append(start - deadline)
+            collect_until = deadline + (wait_s or self.config.timing.feedback_timeout_s)
+        else:
+            collect_until = start + (wait_s or self.config.timing.lockstep_feedback_timeout_s)
+        feedback = self.bus.collect(collect_until, self.clock)
+        if not self.bus.is_complete(feedback):
+            self.timing.incomplete_feedback += 1
+        self._note_feedback(feedback)
+        commands = commands_for(feedback)
+        self.bus.send_commands(commands)
+        for role, (controlword, _) in commands.items():
+            self._controlwords[role] = controlword
+        end = self.clock()
+        self.timing.cycle_busy_s.append(end - start)
+        if self.pacing is Pacing.REALTIME and end > deadline + self.period:
+            self.timing.deadline_misses += 1
+        self.timing.cycles += 1
+        self._k += 1
+        if wait_s is not None and self.pacing is Pacing.REALTIME:
+            self._k = max(self._k, round((self.clock() - self._t0) / self.period) + 1)
+        return feedback
+
+    def _sleep_until(self, deadline: float) -> None:
+        remaining = deadline - self.clock()
+        if remaining > 0:
+            self.sleep(remaining)
+
+    def _note_feedback(self, feedback: CycleFeedback) -> None:
+        for role, word in feedback.statuswords.items():
+            self._statuses[role] = drive_status(word)
+        self.emergencies.extend(feedback.emergencies)
+
+    def _missing(self, feedback: CycleFeedback) -> list[str]:
+        missing = [r for r in self.config.drives if r not in feedback.statuswords]
+        return missing + [r for r in self.config.sensors if r not in feedback.sensors]
+
+    def _status_text(self) -> str:
+        return ", ".join(f"{r}={s.value}" for r, s in self._statuses.items())

@@ -1,0 +1,87 @@
+"""A run's results: metrics, cycle-time statistics, frame counts, bus load, design report."""
+
+from __future__ import annotations
+
+from controller.bus_io import ControllerBus
+from controller.config import ControllerConfig
+from controller.evaluation.metrics import bus_load, distribution, regulation_metrics, step_metrics
+from controller.loop import Pacing, RunResult, Trace
+
+
+def build_results(
+    config: ControllerConfig, pacing: Pacing, run: RunResult, bus: ControllerBus, design: dict
+) -> dict:
+    return {
+        "rig": "fine_stage",
+        "pacing": pacing.value,
+        "period_s": config.timing.period_s,
+        "decoupling": config.actuation.decoupling,
+        "L_fx": config.actuation.L_fx,
+        "outcome": run.outcome.value,
+        "reason": run.reason,
+        "metrics": {
+            "measured": _step_response(config, run.trace, run.trace.measured),
+            "true": _step_response(config, run.trace, run.trace.true) if run.trace.true else None,
+        },
+        "cycle_time": _cycle_time(config, pacing, run),
+        "frames": bus.codec.stats.as_dict(),
+        "emergencies": [
+            {"drive": role, "error_code": f"0x{code:04x}", "error_register": f"0x{reg:02x}"}
+            for role, code, reg in run.emergencies
+        ],
+        "bus_load": _bus_load(config, run, bus),
+        "design": design,
+    }
+
+
+def _step_response(config: ControllerConfig, trace: Trace, values: dict[str, list[float]]) -> dict:
+    scenario = config.scenario
+    if not trace.t or "x_m" not in values:
+        return {"x": None, "theta_y": None}
+    x = step_metrics(trace.t, values["x_m"], scenario.step_m, scenario.step_at_s, scenario.x_settle_band)
+    theta = regulation_metrics(trace.t, values["theta_y"], scenario.step_at_s, scenario.theta_settle_band_rad)
+    return {
+        "x": {**x, "settle_band_m": scenario.x_settle_band * scenario.step_m},
+        "theta_y": {
+            "peak_rad": theta["peak"],
+            "peak_time_s": theta["peak_time_s"],
+            "settling_time_s": theta["settling_time_s"],
+            "settle_band_rad": scenario.theta_settle_band_rad,
+        },
+    }
+
+
+def _cycle_time(config: ControllerConfig, pacing: Pacing, run: RunResult) -> dict:
+    timing = run.timing
+    simulated_s = timing.cycles * config.timing.period_s
+    report = {
+        "cycles": timing.cycles,
+        "wall_s": timing.wall_s,
+        "simulated_s": simulated_s,
+        "real_time_factor": simulated_s / timing.wall_s if timing.wall_s > 0 else None,
+        "busy_s": distribution(timing.cycle_busy_s),
+        "incomplete_feedback_cycles": timing.incomplete_feedback,
+    }
+    if pacing is Pacing.REALTIME:
+        report["sync_lateness_s"] = distribution(timing.sync_lateness_s)
+        report["deadline_misses"] = timing.deadline_misses
+    return report
+
+
+def _bus_load(config: ControllerConfig, run: RunResult, bus: ControllerBus) -> dict:
+    """Load on a classic CAN bus of the frames this controller sent and received validly."""
+    stats = bus.codec.stats
+    counts = {**stats.rx, **stats.tx}
+    shape = {name: (config.db.get_message_by_name(name).length, config.db.get_message_by_name(name).is_extended_frame) for name in counts}
+    bus_time_s = run.timing.cycles * config.timing.period_s
+    evaluation = {ref.message for ref in config.evaluation.values()}
+    control_only = {name: n for name, n in counts.items() if name not in evaluation}
+    if bus_time_s <= 0:
+        return {"bitrate": config.bitrate, "percent": None, "percent_without_evaluation_frames": None}
+    return {
+        "bitrate": config.bitrate,
+        "bus_time_s": bus_time_s,
+        "percent": bus_load(counts, shape, bus_time_s, config.bitrate),
+        "percent_without_evaluation_frames": bus_load(control_only, shape, bus_time_s, config.bitrate),
+        "method": "worst-case bit stuffing, as can-utils canbusload (canframelen.c CFL_WORSTCASE)",
+    }

@@ -1,0 +1,67 @@
+"""canrig-emulator: the emulated rig as a daemon on a CAN bus."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from canwire.bus import BusOpenError, describe, open_bus, resolve_bus_config
+from canwire.config import ConfigError
+from canwire.daemon import (
+    EXIT_BAD_CONFIG,
+    EXIT_NO_BUS,
+    EXIT_OK,
+    StopFlag,
+    add_bus_arguments,
+    fail,
+    setup_logging,
+    write_json,
+)
+from emulator.config import load_emulator_config
+from emulator.service import EmulatorService, Pacing
+
+PROGRAM = "canrig-emulator"
+log = logging.getLogger("canrig.emulator")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=PROGRAM, description=__doc__)
+    parser.add_argument("--config", required=True, help="emulator rig config (TOML), e.g. rigs/fine_stage/emulator.toml")
+    parser.add_argument("--pacing", choices=[p.value for p in Pacing], default="lockstep")
+    parser.add_argument("--period", type=float, help="control period in s (overrides the config)")
+    parser.add_argument("--command-delay", type=float, help="lockstep: command apply delay after SYNC, s")
+    parser.add_argument("--results", help="write frame counts and timing statistics here (JSON) at exit")
+    add_bus_arguments(parser)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    setup_logging(args.log_level, PROGRAM)
+    stop = StopFlag()
+    try:
+        config = load_emulator_config(args.config, period_s=args.period)
+        bus_config = resolve_bus_config(args.interface, args.channel)
+        bus = open_bus(bus_config)
+    except ConfigError as exc:
+        return fail(PROGRAM, str(exc), EXIT_BAD_CONFIG)
+    except BusOpenError as exc:
+        return fail(PROGRAM, str(exc), EXIT_NO_BUS)
+    try:
+        service = EmulatorService(config, bus, Pacing(args.pacing), command_delay_s=args.command_delay)
+        log.info("emulating %s on %s, %s pacing", config.path.name, describe(bus_config), args.pacing)
+        service.run(stop)
+        log.info("stopping on %s after %d SYNCs", stop.signal_name or "request", service.sync_count)
+        report = service.report()
+        log.info("frames: %s", report["frames"])
+        if args.results:
+            write_json(args.results, report)
+    finally:
+        bus.shutdown()
+        logging.shutdown()
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,182 @@
+"""The emulator's rig config: the plant, its DBC, and each node's messages and signals."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cantools
+
+from canwire.codec import load_dbc, message_by_name, require_signal
+from canwire.config import ConfigError, Section, load_toml
+from emulator.physics.fine_stage import FineStagePhysicsParams
+
+PLANT_INPUTS = ("f_x1", "f_x2", "tau_y")
+QUANTITIES = ("x_m", "theta_y")
+MIN_SUBSTEPS = 10  # the issue's floor: integrate at least 10x finer than the control period
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    name: str
+    plant_input: str
+    limit: float
+    watchdog_cycles: int
+    command_message: str
+    controlword_signal: str
+    setpoint_signal: str
+    feedback_message: str
+    statusword_signal: str
+    actual_signal: str
+    emcy_message: str
+    heartbeat_message: str
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    name: str
+    quantity: str
+    message: str
+    signal: str
+    heartbeat_message: str
+
+
+@dataclass(frozen=True)
+class TruthConfig:
+    quantity: str
+    message: str
+    signal: str
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    path: Path
+    db: cantools.database.can.Database
+    plant: FineStagePhysicsParams
+    actuator_heights: tuple[float, float]
+    period_s: float
+    substeps: int
+    lockstep_command_delay_s: float
+    heartbeat_period_s: float
+    sync_message: str
+    counter_signal: str
+    crc_signal: str
+    drives: tuple[DriveConfig, ...]
+    sensors: tuple[SensorConfig, ...]
+    truth: tuple[TruthConfig, ...]
+
+    def rx_messages(self) -> list[str]:
+        return [self.sync_message] + [d.command_message for d in self.drives]
+
+    def tx_messages(self) -> list[str]:
+        names = [m for d in self.drives for m in (d.feedback_message, d.emcy_message, d.heartbeat_message)]
+        names += [m for s in self.sensors for m in (s.message, s.heartbeat_message)]
+        return names + [t.message for t in self.truth]
+
+
+def load_emulator_config(path: str | Path, period_s: float | None = None) -> EmulatorConfig:
+    """Read and check the emulator config; any problem raises ConfigError (one line)."""
+    top = load_toml(path)
+    db = _load_db(top)
+    plant = _load_plant(top)
+    timing = top.section("timing")
+    geometry = top.section("geometry")
+    e2e = top.section("e2e")
+    substeps = timing.positive("substeps_per_period", int)
+    if substeps < MIN_SUBSTEPS:
+        raise timing.error("substeps_per_period", f"must be at least {MIN_SUBSTEPS}, got {substeps}")
+    config = EmulatorConfig(
+        path=top.path,
+        db=db,
+        plant=plant,
+        actuator_heights=(geometry.get("L_fx1", float), geometry.get("L_fx2", float)),
+        period_s=period_s or timing.positive("period_s"),
+        substeps=substeps,
+        lockstep_command_delay_s=timing.get("lockstep_command_delay_s", float),
+        heartbeat_period_s=timing.positive("heartbeat_period_s"),
+        sync_message=top.section("sync").get("message", str),
+        counter_signal=e2e.get("counter_signal", str),
+        crc_signal=e2e.get("crc_signal", str),
+        drives=tuple(_drive(s) for s in top.sections("drives")),
+        sensors=tuple(_sensor(s) for s in top.sections("sensors")),
+        truth=tuple(_truth(s) for s in (top.sections("truth") if "truth" in top.values else ())),
+    )
+    _check_against_dbc(config, top)
+    return config
+
+
+def _load_db(top: Section) -> cantools.database.can.Database:
+    try:
+        return load_dbc(str(top.path_to("dbc")))
+    except ValueError as exc:
+        raise top.error("dbc", str(exc)) from None
+
+
+def _load_plant(top: Section) -> FineStagePhysicsParams:
+    plant_file = load_toml(top.path_to("plant"))
+    try:
+        return FineStagePhysicsParams.from_mapping(plant_file.values)
+    except ValueError as exc:
+        raise ConfigError(f"{plant_file.path}: {exc}") from None
+
+
+def _drive(s: Section) -> DriveConfig:
+    command, feedback = s.section("command"), s.section("feedback")
+    return DriveConfig(
+        name=s.get("name", str),
+        plant_input=s.choice("plant_input", PLANT_INPUTS),
+        limit=s.positive("limit"),
+        watchdog_cycles=s.positive("watchdog_cycles", int),
+        command_message=command.get("message", str),
+        controlword_signal=command.get("controlword", str),
+        setpoint_signal=command.get("setpoint", str),
+        feedback_message=feedback.get("message", str),
+        statusword_signal=feedback.get("statusword", str),
+        actual_signal=feedback.get("actual", str),
+        emcy_message=s.get("emcy", str),
+        heartbeat_message=s.get("heartbeat", str),
+    )
+
+
+def _sensor(s: Section) -> SensorConfig:
+    return SensorConfig(
+        name=s.get("name", str),
+        quantity=s.choice("quantity", QUANTITIES),
+        message=s.get("message", str),
+        signal=s.get("signal", str),
+        heartbeat_message=s.get("heartbeat", str),
+    )
+
+
+def _truth(s: Section) -> TruthConfig:
+    return TruthConfig(
+        quantity=s.choice("quantity", QUANTITIES), message=s.get("message", str), signal=s.get("signal", str)
+    )
+
+
+def _check_against_dbc(config: EmulatorConfig, top: Section) -> None:
+    """Every message and signal the config names must be in the DBC, limits within its ranges."""
+    db = config.db
+    try:
+        for name in config.rx_messages() + config.tx_messages():
+            message_by_name(db, name)
+        for d in config.drives:
+            require_signal(db, d.command_message, d.controlword_signal)
+            require_signal(db, d.command_message, d.setpoint_signal)
+            require_signal(db, d.feedback_message, d.statusword_signal)
+            require_signal(db, d.feedback_message, d.actual_signal)
+            _require_range(db, d.feedback_message, d.actual_signal, d.limit)
+        for s in config.sensors:
+            require_signal(db, s.message, s.signal)
+        for t in config.truth:
+            require_signal(db, t.message, t.signal)
+    except ValueError as exc:
+        raise ConfigError(f"{config.path}: DBC {top.values['dbc']} does not match: {exc}") from None
+    if sorted(d.plant_input for d in config.drives) != sorted(PLANT_INPUTS):
+        raise top.error("drives", f"need exactly one drive for each plant input {PLANT_INPUTS}")
+
+
+def _require_range(db: cantools.database.can.Database, message: str, signal: str, limit: float) -> None:
+    sig = message_by_name(db, message).get_signal_by_name(signal)
+    if sig.maximum is not None and limit > sig.maximum or sig.minimum is not None and -limit < sig.minimum:
+        raise ValueError(f"{message}.{signal} range [{sig.minimum}, {sig.maximum}] cannot carry the limit {limit}")

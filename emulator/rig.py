@@ -1,0 +1,95 @@
+"""The emulated fine stage as a whole: plant, integrator and drives, advanced in simulated time.
+
+No bus here: the node I/O layer hands decoded commands in and reads samples out. Time is
+always an argument. The plant is integrated on a fixed internal grid of `substeps` ticks
+per control period; a command takes effect at the first tick at or after its apply time,
+as a real drive's current loop picks up a new setpoint at its next internal cycle.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from emulator.config import PLANT_INPUTS, EmulatorConfig
+from emulator.drives.cia402 import Drive, Emergency
+from emulator.physics.fine_stage import FineStagePlant
+from emulator.physics.integrator import ExponentialIntegrator
+
+
+@dataclass(frozen=True)
+class PlantSample:
+    """What the sensors see at one instant, unquantised (the node I/O quantises)."""
+
+    t: float
+    x_m: float
+    theta_y: float
+
+
+class FineStageRig:
+    def __init__(self, config: EmulatorConfig):
+        self.plant = FineStagePlant(config.plant, config.actuator_heights)
+        self.tick_s = config.period_s / config.substeps
+        A, B = self.plant.linearised()
+        self.integrator = ExponentialIntegrator(A, B, self.plant.residual, self.tick_s)
+        self.drives = {d.name: Drive(d.limit, d.watchdog_cycles, config.period_s) for d in config.drives}
+        self._input_of = {d.name: PLANT_INPUTS.index(d.plant_input) for d in config.drives}
+        self._watchdog_ticks = config.substeps  # drives check their watchdog once per period
+        self.state = np.zeros(4)
+        self.tick = 0
+        self._pending: list[tuple[int, int, str, int, float]] = []  # (tick, seq, drive, cw, setpoint)
+        self._sequence = itertools.count()
+        self._emergencies: list[tuple[str, Emergency]] = []
+        self._update_drives()  # power-up: NOT_READY_TO_SWITCH_ON -> SWITCH_ON_DISABLED
+
+    @property
+    def t(self) -> float:
+        return self.tick * self.tick_s
+
+    def ticks_at(self, t: float) -> int:
+        """The first tick at or after time t (with a guard against float round-off)."""
+        return math.ceil(t / self.tick_s - 1e-9)
+
+    def schedule_command(self, t_apply: float, drive: str, controlword: int, setpoint: float) -> None:
+        """A valid command for `drive`, to take effect at t_apply (never in the past)."""
+        tick = max(self.ticks_at(t_apply), self.tick)
+        heapq.heappush(self._pending, (tick, next(self._sequence), drive, controlword, setpoint))
+
+    def advance_to(self, t: float) -> list[tuple[str, Emergency]]:
+        """Integrate up to time t, applying due commands; returns the emergencies raised."""
+        target = max(self.ticks_at(t), self.tick)
+        while self.tick < target:
+            self._apply_due_commands()
+            next_check = (self.tick // self._watchdog_ticks + 1) * self._watchdog_ticks
+            next_event = self._pending[0][0] if self._pending else target
+            stop = min(target, next_check, max(next_event, self.tick + 1))
+            self.state = self.integrator.advance(self.state, self._inputs(), stop - self.tick)
+            self.tick = stop
+            if self.tick % self._watchdog_ticks == 0:
+                self._update_drives()
+        self._apply_due_commands()
+        emergencies, self._emergencies = self._emergencies, []
+        return emergencies
+
+    def sample(self) -> PlantSample:
+        x_m, theta_y = self.plant.outputs(self.state)
+        return PlantSample(t=self.t, x_m=float(x_m), theta_y=float(theta_y))
+
+    def _apply_due_commands(self) -> None:
+        while self._pending and self._pending[0][0] <= self.tick:
+            _, _, drive, controlword, setpoint = heapq.heappop(self._pending)
+            self.drives[drive].on_command(self.t, controlword, setpoint)
+
+    def _update_drives(self) -> None:
+        for name, drive in self.drives.items():
+            self._emergencies.extend((name, e) for e in drive.update(self.t))
+
+    def _inputs(self) -> np.ndarray:
+        u = np.zeros(len(PLANT_INPUTS))
+        for name, drive in self.drives.items():
+            u[self._input_of[name]] = drive.output()
+        return u

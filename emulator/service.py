@@ -1,0 +1,186 @@
+"""The emulator daemon's loop: bus frames in, rig advanced, feedback frames out.
+
+Node I/O only: decoded commands are handed to the rig with their apply time, and at each
+SYNC the rig is advanced, sampled, and every node answers. Two pacings, the same frames:
+- realtime: rig time is the wall clock since start; a command applies on arrival;
+- lockstep: each SYNC advances exactly one period; a command applies a configured delay
+  after the SYNC it answers, so a run is deterministic.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import statistics
+import time
+from typing import Callable
+
+import can
+
+from canwire.codec import BusCodec, Rx, RxError
+from emulator.config import EmulatorConfig
+from emulator.rig import FineStageRig, PlantSample
+
+log = logging.getLogger("canrig.emulator")
+
+NMT_BOOT_UP = 0
+NMT_OPERATIONAL = 5
+
+
+class Pacing(enum.Enum):
+    REALTIME = "realtime"
+    LOCKSTEP = "lockstep"
+
+
+class EmulatorService:
+    def __init__(
+        self,
+        config: EmulatorConfig,
+        bus: can.BusABC,
+        pacing: Pacing,
+        clock: Callable[[], float] = time.monotonic,
+        command_delay_s: float | None = None,
+    ):
+        self.config = config
+        self.bus = bus
+        self.pacing = pacing
+        self.clock = clock
+        self.rig = FineStageRig(config)
+        self.codec = BusCodec(
+            config.db, config.rx_messages(), config.tx_messages(), config.counter_signal, config.crc_signal
+        )
+        self.command_delay_s = config.lockstep_command_delay_s if command_delay_s is None else command_delay_s
+        self._drive_of_command = {d.command_message: d for d in config.drives}
+        self._t0 = clock()
+        self._last_sync_t: float | None = None
+        self._last_sync_wall: float | None = None
+        self._next_heartbeat_t = 0.0
+        self.sync_count = 0
+        self.command_delays_s: list[float] = []  # realtime: SYNC -> command arrival
+
+    # ---- the loop ------------------------------------------------------------------
+
+    def run(self, should_stop: Callable[[], bool]) -> None:
+        self._send_heartbeats(NMT_BOOT_UP)
+        while not should_stop():
+            frame = self.bus.recv(timeout=self._recv_timeout())
+            if frame is not None:
+                self.handle(frame)
+            if self.pacing is Pacing.REALTIME:
+                self._advance(self._wall_t())
+            self._heartbeat_if_due()
+
+    def handle(self, frame: can.Message) -> None:
+        """One received frame; bad frames are counted by the codec and go no further."""
+        decoded = self.codec.decode(frame)
+        if isinstance(decoded, RxError):
+            log.debug("rejected frame 0x%x: %s", frame.arbitration_id, decoded.value)
+            return
+        if decoded is None:
+            return
+        if decoded.name == self.config.sync_message:
+            self._on_sync()
+        else:
+            self._on_command(decoded)
+
+    # ---- SYNC and commands ---------------------------------------------------------
+
+    def _on_sync(self) -> None:
+        self.sync_count += 1
+        if self.pacing is Pacing.LOCKSTEP:
+            t = self.sync_count * self.config.period_s
+        else:
+            t = self._wall_t()
+            self._last_sync_wall = t
+        self._last_sync_t = t
+        self._advance(t)
+        self._publish(self.rig.sample())
+
+    def _on_command(self, rx: Rx) -> None:
+        drive = self._drive_of_command[rx.name]
+        if self.pacing is Pacing.LOCKSTEP:
+            t_apply = (self._last_sync_t or 0.0) + self.command_delay_s
+        else:
+            t_apply = self._wall_t()
+            if self._last_sync_wall is not None:
+                self.command_delays_s.append(t_apply - self._last_sync_wall)
+        self.rig.schedule_command(
+            t_apply, drive.name, int(rx.signals[drive.controlword_signal]), rx.signals[drive.setpoint_signal]
+        )
+
+    def _advance(self, t: float) -> None:
+        for drive_name, emergency in self.rig.advance_to(t):
+            drive = next(d for d in self.config.drives if d.name == drive_name)
+            log.warning("%s: EMCY 0x%04x (%s)", drive_name, emergency.error_code, self.rig.drives[drive_name].state.name)
+            self._send(
+                drive.emcy_message,
+                {"ErrorCode": emergency.error_code, "ErrorRegister": emergency.error_register, "ManufacturerError": 0},
+            )
+
+    # ---- frames out ----------------------------------------------------------------
+
+    def _publish(self, sample: PlantSample) -> None:
+        values = {"x_m": sample.x_m, "theta_y": sample.theta_y}
+        for sensor in self.config.sensors:
+            self._send_counts(sensor.message, sensor.signal, values[sensor.quantity])
+        for d in self.config.drives:
+            drive = self.rig.drives[d.name]
+            self._send(d.feedback_message, {d.statusword_signal: drive.statusword(), d.actual_signal: drive.output()})
+        for truth in self.config.truth:
+            self._send_counts(truth.message, truth.signal, values[truth.quantity])
+
+    def _send_counts(self, message: str, signal: str, value: float) -> None:
+        """A position as integer counts of the signal's DBC factor, clamped to its range."""
+        sig = self.codec.message(message).get_signal_by_name(signal)
+        counts = round(value / sig.scale)
+        low, high = round(sig.minimum / sig.scale), round(sig.maximum / sig.scale)
+        self._send(message, {signal: min(max(counts, low), high)}, raw=True)
+
+    def _send(self, message: str, signals: dict, raw: bool = False) -> None:
+        frame = self.codec.encode(message, signals, raw=raw)
+        try:
+            self.bus.send(frame)
+        except can.CanError as exc:  # a full queue or a bus-off: count, keep running
+            self.codec.stats.errors["tx_failed"] += 1
+            log.warning("send of %s failed: %s", message, exc)
+
+    def _heartbeat_if_due(self) -> None:
+        t = self._wall_t() if self.pacing is Pacing.REALTIME else self.rig.t
+        if t >= self._next_heartbeat_t:
+            self._next_heartbeat_t = t + self.config.heartbeat_period_s
+            self._send_heartbeats(NMT_OPERATIONAL)
+
+    def _send_heartbeats(self, nmt_state: int) -> None:
+        for name in [d.heartbeat_message for d in self.config.drives] + [
+            s.heartbeat_message for s in self.config.sensors
+        ]:
+            self._send(name, {"NmtState": nmt_state})
+
+    # ---- time ----------------------------------------------------------------------
+
+    def _wall_t(self) -> float:
+        return self.clock() - self._t0
+
+    def _recv_timeout(self) -> float:
+        # Wake at least once a period so the watchdog and heartbeats run without frames.
+        return self.config.period_s if self.pacing is Pacing.REALTIME else 0.05
+
+    # ---- report --------------------------------------------------------------------
+
+    def report(self) -> dict:
+        delays = sorted(self.command_delays_s)
+        report = {
+            "pacing": self.pacing.value,
+            "sync_count": self.sync_count,
+            "simulated_time_s": self.rig.t,
+            "frames": self.codec.stats.as_dict(),
+            "drive_states": {n: d.state.name for n, d in self.rig.drives.items()},
+        }
+        if delays:
+            report["command_delay_after_sync_s"] = {
+                "p50": statistics.median(delays),
+                "p99": delays[int(0.99 * (len(delays) - 1))],
+                "max": delays[-1],
+                "count": len(delays),
+            }
+        return report
