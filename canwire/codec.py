@@ -82,6 +82,7 @@ class _E2ESlot:
         self.crc_signal = crc_signal
         self.modulus = 0
         self.crc_mask = bytes(message.length)
+        self.crc_patterns: list[bytes] = []
         if not self.protected:
             return
         counter = message.get_signal_by_name(counter_signal)
@@ -93,7 +94,12 @@ class _E2ESlot:
             raise ValueError(f"{message.name}.{crc.name}: CRC-8 needs an 8-bit signal, not {crc.length}")
         self.modulus = 1 << counter.length
         zeros = {s.name: 0 for s in message.signals}
-        self.crc_mask = message.encode({**zeros, crc_signal: 0xFF}, scaling=False, strict=False)
+        # The frame bits of each CRC value alone: the sender ORs one into the frame it encoded
+        # with CRC = 0, so a frame is encoded once, and the receiver masks the field out.
+        self.crc_patterns = [
+            message.encode({**zeros, crc_signal: value}, scaling=False, strict=False) for value in range(256)
+        ]
+        self.crc_mask = self.crc_patterns[0xFF]
 
 
 class BusCodec:
@@ -138,12 +144,13 @@ class BusCodec:
         values = dict(signals)
         if slot.protected:
             counter = self._tx_counter[name]
-            self._tx_counter[name] = (counter + 1) % slot.modulus
             values[slot.counter_signal] = counter
             values[slot.crc_signal] = 0
-            unprotected = message.encode(values, scaling=not raw, strict=True)
-            values[slot.crc_signal] = crc8_sae_j1850(unprotected)
         data = message.encode(values, scaling=not raw, strict=True)
+        if slot.protected:
+            self._tx_counter[name] = (counter + 1) % slot.modulus  # only once the frame is built
+            pattern = slot.crc_patterns[crc8_sae_j1850(data)]
+            data = bytes(b | p for b, p in zip(data, pattern))
         self.stats.tx[name] += 1
         self.stats.tx_frames[(len(data), message.is_extended_frame)] += 1
         return can.Message(
@@ -160,6 +167,8 @@ class BusCodec:
         key = (frame.arbitration_id, frame.is_extended_id)
         name = self._rx_by_id.get(key)
         if name is None:
+            if (frame.arbitration_id, not frame.is_extended_id) in self._rx_by_id:
+                return self._reject(frame, RxError.WRONG_FRAME_TYPE)  # ID-format mismatch
             if self._is_known(frame):
                 self.stats.ignored[self.db.get_message_by_frame_id(frame.arbitration_id).name] += 1
                 return None

@@ -29,7 +29,7 @@ from controller.config import DECOUPLING_MODES, load_controller_config
 from controller.evaluation.plot import plot_step
 from controller.law import build_fine_stage_law, step_reference
 from controller.loop import ControlLoop, Outcome, Pacing
-from controller.results import build_results
+from controller.results import build_results, write_trace_csv
 
 PROGRAM = "canrig-controller"
 log = logging.getLogger("canrig.controller")
@@ -46,6 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--duration", type=float, help="scenario duration in s (overrides the config)")
     parser.add_argument("--results", help="write the results here (JSON)")
     parser.add_argument("--plot", help="write the step plot here (PNG)")
+    parser.add_argument("--trace", help="write the closed-loop trace here (CSV, one row per cycle)")
     parser.add_argument("--json", action="store_true", help="print the results as one JSON object on stdout")
     add_bus_arguments(parser)
     return parser
@@ -87,6 +88,8 @@ def main(argv: list[str] | None = None) -> int:
 def _write_outputs(args: argparse.Namespace, config, run, results: dict) -> None:
     if args.results:
         write_json(args.results, results)
+    if args.trace:
+        write_trace_csv(run.trace, args.trace)
     if args.plot and run.trace.t:
         title = f"fine stage: 100 um step, {config.actuation.decoupling}, L_fx = {config.actuation.L_fx:.3f} m"
         plot_step(run.trace, title, args.plot)

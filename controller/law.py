@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from controller.analysis.margins import analyse_fine_stage
 from controller.config import ControllerConfig, StepScenario
-from controller.laws.decoupling import Decoupler
+from controller.laws.decoupling import Decoupler, thrust_ratio
 from controller.laws.pid import DiscretePid, PidGains, bandwidth_poles, design_pid_by_pole_placement
 from controller.models.fine_stage import nominal_theta_plant, nominal_x_plant
 
@@ -45,7 +45,8 @@ def build_decoupler(config: ControllerConfig) -> Decoupler:
     a = config.actuation
     if a.decoupling == "thrust_distribution":
         return Decoupler.thrust_distribution(a.L_fx, a.L_fx1, a.L_fx2)
-    return Decoupler.precompensator(a.L_fx, a.precompensator_physical_L_fx, a.L_fx1, a.L_fx2)
+    fixed_ratio = thrust_ratio(a.precompensator_physical_L_fx, a.L_fx1, a.L_fx2)
+    return Decoupler.precompensator(a.L_fx, fixed_ratio, a.L_fx1, a.L_fx2)
 
 
 def build_fine_stage_law(config: ControllerConfig) -> tuple[FineStageLaw, dict]:
@@ -60,7 +61,7 @@ def build_fine_stage_law(config: ControllerConfig) -> tuple[FineStageLaw, dict]:
     )
     analysis = analyse_fine_stage(
         config.model,
-        decoupler.physical_L_fx,
+        decoupler.L_phys,
         gains_x,
         gains_theta,
         period,

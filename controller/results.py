@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import csv
+from pathlib import Path
+
 from controller.bus_io import ControllerBus
 from controller.config import ControllerConfig
 from controller.evaluation.metrics import bus_load, distribution, regulation_metrics, step_metrics
@@ -85,3 +88,21 @@ def _bus_load(config: ControllerConfig, run: RunResult, bus: ControllerBus) -> d
         "percent_without_evaluation_frames": bus_load(control_only, shape, bus_time_s, config.bitrate),
         "method": "worst-case bit stuffing, as can-utils canbusload (canframelen.c CFL_WORSTCASE)",
     }
+
+
+def write_trace_csv(trace: Trace, path: str | Path) -> None:
+    """One row per closed-loop cycle, full float precision (repr), for plots and determinism checks."""
+    columns = (
+        [("t", trace.t)]
+        + [(f"ref_{k}", v) for k, v in trace.references.items()]
+        + [(f"measured_{k}", v) for k, v in trace.measured.items()]
+        + [(f"true_{k}", v) for k, v in trace.true.items()]
+        + [(f"command_{k}", v) for k, v in trace.commands.items()]
+        + [("fresh", [int(f) for f in trace.fresh])]
+    )
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(name for name, _ in columns)
+        writer.writerows(zip(*(values for _, values in columns)))

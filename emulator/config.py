@@ -61,6 +61,9 @@ class EmulatorConfig:
     sync_message: str
     counter_signal: str
     crc_signal: str
+    nmt_state_signal: str
+    emcy_code_signal: str
+    emcy_register_signal: str
     drives: tuple[DriveConfig, ...]
     sensors: tuple[SensorConfig, ...]
     truth: tuple[TruthConfig, ...]
@@ -82,6 +85,7 @@ def load_emulator_config(path: str | Path, period_s: float | None = None) -> Emu
     timing = top.section("timing")
     geometry = top.section("geometry")
     e2e = top.section("e2e")
+    conventions = top.section("conventions")
     substeps = timing.positive("substeps_per_period", int)
     if substeps < MIN_SUBSTEPS:
         raise timing.error("substeps_per_period", f"must be at least {MIN_SUBSTEPS}, got {substeps}")
@@ -97,6 +101,9 @@ def load_emulator_config(path: str | Path, period_s: float | None = None) -> Emu
         sync_message=top.section("sync").get("message", str),
         counter_signal=e2e.get("counter_signal", str),
         crc_signal=e2e.get("crc_signal", str),
+        nmt_state_signal=conventions.get("nmt_state_signal", str),
+        emcy_code_signal=conventions.get("emcy_code_signal", str),
+        emcy_register_signal=conventions.get("emcy_register_signal", str),
         drives=tuple(_drive(s) for s in top.sections("drives")),
         sensors=tuple(_sensor(s) for s in top.sections("sensors")),
         truth=tuple(_truth(s) for s in (top.sections("truth") if "truth" in top.values else ())),
@@ -166,6 +173,10 @@ def _check_against_dbc(config: EmulatorConfig, top: Section) -> None:
             require_signal(db, d.feedback_message, d.statusword_signal)
             require_signal(db, d.feedback_message, d.actual_signal)
             _require_range(db, d.feedback_message, d.actual_signal, d.limit)
+            require_signal(db, d.emcy_message, config.emcy_code_signal)
+            require_signal(db, d.emcy_message, config.emcy_register_signal)
+        for name in [d.heartbeat_message for d in config.drives] + [s.heartbeat_message for s in config.sensors]:
+            require_signal(db, name, config.nmt_state_signal)
         for s in config.sensors:
             require_signal(db, s.message, s.signal)
         for t in config.truth:

@@ -19,6 +19,7 @@ import can
 
 from canwire.codec import BusCodec, Rx, RxError
 from emulator.config import EmulatorConfig
+from emulator.drives.cia402 import Emergency
 from emulator.rig import FineStageRig, PlantSample
 
 log = logging.getLogger("canrig.emulator")
@@ -112,10 +113,7 @@ class EmulatorService:
         for drive_name, emergency in self.rig.advance_to(t):
             drive = next(d for d in self.config.drives if d.name == drive_name)
             log.warning("%s: EMCY 0x%04x (%s)", drive_name, emergency.error_code, self.rig.drives[drive_name].state.name)
-            self._send(
-                drive.emcy_message,
-                {"ErrorCode": emergency.error_code, "ErrorRegister": emergency.error_register, "ManufacturerError": 0},
-            )
+            self._send_emcy(drive.emcy_message, emergency)
 
     # ---- frames out ----------------------------------------------------------------
 
@@ -144,6 +142,13 @@ class EmulatorService:
             self.codec.stats.errors["tx_failed"] += 1
             log.warning("send of %s failed: %s", message, exc)
 
+    def _send_emcy(self, message: str, emergency: Emergency) -> None:
+        """EMCY: error code and register; the manufacturer-specific bytes stay zero."""
+        signals = {s.name: 0 for s in self.codec.message(message).signals}
+        signals[self.config.emcy_code_signal] = emergency.error_code
+        signals[self.config.emcy_register_signal] = emergency.error_register
+        self._send(message, signals)
+
     def _heartbeat_if_due(self) -> None:
         t = self._wall_t() if self.pacing is Pacing.REALTIME else self.rig.t
         if t >= self._next_heartbeat_t:
@@ -154,7 +159,7 @@ class EmulatorService:
         for name in [d.heartbeat_message for d in self.config.drives] + [
             s.heartbeat_message for s in self.config.sensors
         ]:
-            self._send(name, {"NmtState": nmt_state})
+            self._send(name, {self.config.nmt_state_signal: nmt_state})
 
     # ---- time ----------------------------------------------------------------------
 

@@ -35,23 +35,23 @@ of the paper's 100 um x step:
   quad / (0.7,4)  (chosen)  2.1 dB   72   23.9  9.7 Hz   0 %     4 N      3.3 dB   64 13.5 dB
 
 * x: the quadruple pole is the only option whose T really has a 10 Hz bandwidth (9.7 Hz
-  continuous, 10.8-11.8 Hz sampled with the delay); any faster real pair raises the PID's
-  zeros' influence, T peaks and widens to 25-50 Hz, the step overshoots and the force kick
+  continuous, 10.3-11.8 Hz sampled with D = 0.3-1 ms); faster real poles bring the PID's
+  zeros into play: T peaks and widens to 25-50 Hz, the step overshoots and the force kick
   grows 5-8x. It also keeps the x force spectrum low, where the CoR-driven L_fx = 0 has the
   smaller g21: with it the simulated theta peak orders as in the paper's Fig. 16 (37, 43,
   56 urad for L_fx = 0, 0.033, 0.051); with the wide x loops the order is lost.
-* theta: the plant's own spring puts it at 17.4 Hz (zeta 0.07). Poles at or below ~2 w_b
-  slow it down, which needs kp < 0: a PID with right-half-plane zeros (quadruple pole:
-  |S| peak 10.7 dB, 3 dB gain margin). r = 4 is the slowest double pole that gives kp > 0
-  (a minimum-phase PID) with margin to spare; faster ones cost |S| peak and gain margin.
+* theta: the plant's own spring puts it at 17.4 Hz (zeta 0.07). Poles at or near w_b slow
+  it down, which needs kp < 0: a PID with right-half-plane zeros (quadruple pole: |S| peak
+  10.7 dB, 3 dB gain margin). With zeta = 0.7, kp > 0 needs r > 3.6; r = 4 is the round
+  value just above (a minimum-phase PID); faster real poles cost |S| peak and gain margin.
   tau = 1.74 ms stays above the 1 ms period.
 
 The -3 dB bandwidth of T this gives (continuous, nominal plant): 9.7 Hz on x. On theta
 the PID's zeros are a lightly damped pair at 8.4 Hz (zeta 0.07), forced by pole placement
-on a plant whose mode (17.4 Hz) is above the requested poles; T dips below -3 dB first at
-4.4 Hz and notches near 8 Hz before recovering (|T| peaks 2 dB near 30 Hz). Theta's
-reference is zero in the paper, so its job is rejecting the g21 coupling, which |S| (peak
-3.3 dB) describes better than T.
+on a plant whose mode (17.4 Hz) is above the requested poles: T drops below -3 dB first at
+4.4 Hz, notches to -19 dB at 8.4 Hz, recovers to -0.7 dB near 21 Hz and falls through
+-3 dB again at 39 Hz. Theta's reference is zero in the paper, so its job is rejecting the
+g21 coupling, which |S| (peak 3.3 dB) describes better than T.
 
 Discretisation (`DiscretePid`)
 ------------------------------
