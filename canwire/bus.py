@@ -16,7 +16,7 @@ import can
 import can.util
 
 VCAN_CHANNEL = "vcan0"
-# python-can's own IPv4 default group; every run that may overlap another should pass its own.
+# python-can's own IPv4 default group; a run that may overlap another passes its own port too.
 DEFAULT_UDP_GROUP = "239.74.163.2"
 
 
@@ -28,9 +28,11 @@ def has_vcan(channel: str = VCAN_CHANNEL) -> bool:
     return os.path.exists(f"/sys/class/net/{channel}")
 
 
-def resolve_bus_config(interface: str | None = None, channel: str | None = None) -> dict[str, Any]:
+def resolve_bus_config(
+    interface: str | None = None, channel: str | None = None, port: int | None = None
+) -> dict[str, Any]:
     """The bus settings after flags, environment, config file and our fallback."""
-    given = {k: v for k, v in {"interface": interface, "channel": channel}.items() if v}
+    given = {k: v for k, v in {"interface": interface, "channel": channel, "port": port}.items() if v}
     if not _configured_interface(given):
         given["interface"] = "socketcan" if has_vcan() else "udp_multicast"
     try:
@@ -64,7 +66,12 @@ def describe(config: dict[str, Any]) -> str:
     return f"{config.get('interface')}:{config.get('channel')}"
 
 
-def fresh_udp_group(rng: random.Random | None = None) -> str:
-    """A random administratively scoped IPv4 group, so concurrent runs never hear each other."""
+def fresh_udp_bus(rng: random.Random | None = None) -> tuple[str, int]:
+    """A random IPv4 group and UDP port, so that concurrent runs never hear each other.
+
+    The port is what isolates: python-can binds its socket to ("", port), and Linux hands
+    such a socket every multicast datagram for that port, whichever group it was sent to.
+    """
     rng = rng or random.SystemRandom()
-    return f"239.{rng.randint(1, 254)}.{rng.randint(1, 254)}.{rng.randint(1, 254)}"
+    group = f"239.{rng.randint(1, 254)}.{rng.randint(1, 254)}.{rng.randint(1, 254)}"
+    return group, rng.randint(20000, 60000)

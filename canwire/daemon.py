@@ -21,6 +21,7 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("bus")
     group.add_argument("-i", "--interface", help="python-can interface (socketcan, udp_multicast, virtual, ...)")
     group.add_argument("-c", "--channel", help="channel: vcan0, or a multicast group for udp_multicast")
+    group.add_argument("--port", type=int, help="udp_multicast: UDP port (what isolates concurrent runs)")
     parser.add_argument("--log-level", default="INFO", help="logging level on stderr (default INFO)")
     parser.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
 

@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
             args.config, period_s=args.period, L_fx=args.L_fx, decoupling=args.decoupling, duration_s=args.duration
         )
         law, design = build_fine_stage_law(config)
-        bus_config = resolve_bus_config(args.interface, args.channel)
+        bus_config = resolve_bus_config(args.interface, args.channel, args.port)
         bus = open_bus(bus_config)
     except (ConfigError, ValueError) as exc:
         return fail(PROGRAM, str(exc), EXIT_BAD_CONFIG)

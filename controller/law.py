@@ -11,7 +11,7 @@ from __future__ import annotations
 from controller.analysis.margins import analyse_fine_stage
 from controller.config import ControllerConfig, StepScenario
 from controller.laws.decoupling import Decoupler, thrust_ratio
-from controller.laws.pid import DiscretePid, PidGains, bandwidth_poles, design_pid_by_pole_placement
+from controller.laws.pid import DiscretePid, PidGains, default_pole_set, design_pid_by_pole_placement
 from controller.models.fine_stage import nominal_theta_plant, nominal_x_plant
 
 
@@ -36,8 +36,8 @@ def design_gains(config: ControllerConfig) -> tuple[PidGains, PidGains]:
     """Pole placement on the nominal plants (26), (27) for the configured bandwidths."""
     _, den_x = nominal_x_plant(config.model)
     _, den_theta = nominal_theta_plant(config.model)
-    gains_x = design_pid_by_pole_placement(den_x, bandwidth_poles(config.loop_x.bandwidth_hz))
-    gains_theta = design_pid_by_pole_placement(den_theta, bandwidth_poles(config.loop_theta.bandwidth_hz))
+    gains_x = design_pid_by_pole_placement(den_x, default_pole_set(config.loop_x.bandwidth_hz, "x"))
+    gains_theta = design_pid_by_pole_placement(den_theta, default_pole_set(config.loop_theta.bandwidth_hz, "theta"))
     return gains_x, gains_theta
 
 
@@ -69,8 +69,8 @@ def build_fine_stage_law(config: ControllerConfig) -> tuple[FineStageLaw, dict]:
         k21=decoupler.k21,
     )
     design = {
-        "poles_x": _poles(config.loop_x.bandwidth_hz),
-        "poles_theta_y": _poles(config.loop_theta.bandwidth_hz),
+        "poles_x": _poles(config.loop_x.bandwidth_hz, "x"),
+        "poles_theta_y": _poles(config.loop_theta.bandwidth_hz, "theta"),
         "gains_x": vars(gains_x),
         "gains_theta_y": vars(gains_theta),
         "thrust_ratio_a": decoupler.a,
@@ -80,8 +80,8 @@ def build_fine_stage_law(config: ControllerConfig) -> tuple[FineStageLaw, dict]:
     return law, design
 
 
-def _poles(bandwidth_hz: float) -> list[list[float]]:
-    return [[p.real, p.imag] for p in bandwidth_poles(bandwidth_hz)]
+def _poles(bandwidth_hz: float, loop: str) -> list[list[float]]:
+    return [[p.real, p.imag] for p in default_pole_set(bandwidth_hz, loop)]
 
 
 def step_reference(scenario: StepScenario):

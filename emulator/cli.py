@@ -42,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = StopFlag()
     try:
         config = load_emulator_config(args.config, period_s=args.period)
-        bus_config = resolve_bus_config(args.interface, args.channel)
+        bus_config = resolve_bus_config(args.interface, args.channel, args.port)
         bus = open_bus(bus_config)
     except ConfigError as exc:
         return fail(PROGRAM, str(exc), EXIT_BAD_CONFIG)

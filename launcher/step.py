@@ -16,7 +16,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from canwire.bus import fresh_udp_group
+from canwire.bus import fresh_udp_bus
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "fine_stage"
 PAPER_L_FX = (0.0, 0.033, 0.051)  # CoR-driven, between, CoG-driven (paper 000, section 5)
@@ -33,15 +33,17 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
     parser.add_argument("--controller-config", default=str(RIG_DIR / "controller.toml"))
     parser.add_argument("-i", "--interface", default="udp_multicast")
-    parser.add_argument("-c", "--channel", help="bus channel (default: a fresh multicast group per run)")
+    parser.add_argument("-c", "--channel", help="bus channel (default: a fresh multicast group and port per run)")
     return parser
 
 
 def run_one(args: argparse.Namespace, L_fx: float, out: Path) -> dict:
     """One emulator + controller pair for one L_fx; returns the controller's results."""
-    channel = args.channel or fresh_udp_group()
     tag = f"L_fx_{L_fx:.3f}"
-    bus = ["--interface", args.interface, "--channel", channel]
+    bus = ["--interface", args.interface] + (["--channel", args.channel] if args.channel else [])
+    if args.interface == "udp_multicast" and not args.channel:
+        group, port = fresh_udp_bus()
+        bus += ["--channel", group, "--port", str(port)]
     common = ["--pacing", args.pacing] + (["--period", str(args.period)] if args.period else [])
     emulator_cmd = [sys.executable, "-m", "emulator", "--config", args.emulator_config, *bus, *common,
                     "--results", str(out / f"emulator_{tag}.json")]

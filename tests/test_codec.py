@@ -382,6 +382,16 @@ def test_out_of_range_value(link: Link, db) -> None:
     link.deliver_genuine()
 
 
+def test_a_refused_encode_uses_up_no_counter_value(link: Link) -> None:
+    sent = link.last_counter
+    for force in (30.5, -45.0):
+        with pytest.raises(cantools.database.EncodeError):
+            link.tx.encode(CMD, {"Controlword": 0x0F, "ForceSetpoint": force})
+    frame = link.genuine()
+    assert frame.data[4] == (sent + 1) % 256
+    link.accept(frame)  # not SKIPPED_COUNTER: no frame was lost on the bus
+
+
 def test_sender_restart_is_followed_after_resync_rejects(link: Link, db) -> None:
     assert RESYNC_AFTER_REJECTS >= 2  # else one stale frame could steal the sequence
     for _ in range(95):

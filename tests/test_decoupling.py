@@ -120,7 +120,8 @@ def test_decoupler_thrust_distribution(L_fx: float) -> None:
 @pytest.mark.parametrize("L_fx", [0.0, 0.033, 0.051, 0.12])
 def test_decoupler_precompensator(L_fx: float) -> None:
     """Fixed a = 0.5 (L_phys = 0.0285 m); k21 reaches any L_fx, even outside the VCMs' span."""
-    dec = Decoupler.from_config({"mode": "precompensator", "a": 0.5, "L_fx": L_fx, "L_fx1": L_FX1, "L_fx2": L_FX2})
+    cfg = {"mode": "precompensator", "a": 0.5, "L_fx": L_fx, "L_fx1": L_FX1, "L_fx2": L_FX2}
+    dec = Decoupler.from_config(cfg)
     assert dec.mode is DecouplingMode.PRECOMPENSATOR
     assert dec.L_phys == pytest.approx(0.0285)
     assert dec.k21 == pytest.approx(L_fx - 0.0285)
@@ -132,7 +133,8 @@ def test_decoupler_precompensator(L_fx: float) -> None:
 
 
 def test_decoupler_precompensator_with_k21_given() -> None:
-    dec = Decoupler.from_config({"mode": "precompensator", "a": 1.0, "k21": -0.078, "L_fx1": L_FX1, "L_fx2": L_FX2})
+    cfg = {"mode": "precompensator", "a": 1.0, "k21": -0.078, "L_fx1": L_FX1, "L_fx2": L_FX2}
+    dec = Decoupler.from_config(cfg)
     assert dec.L_phys == pytest.approx(0.078) and dec.k21 == pytest.approx(-0.078)
     assert dec.L_fx == pytest.approx(0.0, abs=1e-15)
 
@@ -143,11 +145,17 @@ def test_decoupler_precompensator_with_k21_given() -> None:
         ({"mode": "magic", "L_fx": 0.0, "L_fx1": L_FX1, "L_fx2": L_FX2}, "mode must be one of"),
         ({"L_fx": 0.0, "L_fx1": L_FX1, "L_fx2": L_FX2}, "mode must be one of"),
         ({"mode": "thrust_distribution", "L_fx1": L_FX1, "L_fx2": L_FX2}, r"missing keys \['L_fx'\]"),
-        ({"mode": "thrust_distribution", "L_fx": 0.0, "a": 0.3, "L_fx1": L_FX1, "L_fx2": L_FX2}, r"unknown keys \['a'\]"),
+        (
+            {"mode": "thrust_distribution", "L_fx": 0.0, "a": 0.3, "L_fx1": L_FX1, "L_fx2": L_FX2},
+            r"unknown keys \['a'\]",
+        ),
         ({"mode": "thrust_distribution", "L_fx": 0.2, "L_fx1": L_FX1, "L_fx2": L_FX2}, r"outside \[0, 1\]"),
         ({"mode": "precompensator", "L_fx": 0.0, "L_fx1": L_FX1, "L_fx2": L_FX2}, r"missing keys \['a'\]"),
         ({"mode": "precompensator", "a": 1.5, "L_fx": 0.0, "L_fx1": L_FX1, "L_fx2": L_FX2}, "outside"),
-        ({"mode": "precompensator", "a": "half", "L_fx": 0.0, "L_fx1": L_FX1, "L_fx2": L_FX2}, "must be a number"),
+        (
+            {"mode": "precompensator", "a": "half", "L_fx": 0.0, "L_fx1": L_FX1, "L_fx2": L_FX2},
+            "must be a number",
+        ),
     ],
 )
 def test_decoupler_config_errors(cfg: dict[str, object], message: str) -> None:

@@ -119,7 +119,9 @@ class FineStageAnalysis:
 # --- generic loop margins ---------------------------------------------------------------
 
 
-def log_grid(f_max_hz: float, f_min_hz: float = _F_MIN_HZ, points_per_decade: int = _POINTS_PER_DECADE) -> np.ndarray:
+def log_grid(
+    f_max_hz: float, f_min_hz: float = _F_MIN_HZ, points_per_decade: int = _POINTS_PER_DECADE
+) -> np.ndarray:
     """Log-spaced frequencies [Hz] from f_min to f_max inclusive."""
     if not 0 < f_min_hz < f_max_hz:
         raise ValueError("need 0 < f_min < f_max")
@@ -245,7 +247,9 @@ def actuation_response(gains: PidGains, period: float, delay: float, freqs_hz: n
     return np.polyval(num, z) / np.polyval(den, z) * zoh * np.exp(-1j * w * delay)
 
 
-def precompensated_response(p: FineStageModelParams, L_fx: float, k21: float, freqs_hz: np.ndarray) -> np.ndarray:
+def precompensated_response(
+    p: FineStageModelParams, L_fx: float, k21: float, freqs_hz: np.ndarray
+) -> np.ndarray:
     """Q(j w) = G(j w) K with K = [[1, 0], [k21, 1]] (eq (25)); shape (n, 2, 2)."""
     K = np.array([[1.0, 0.0], [k21, 1.0]])
     return frequency_response(p, L_fx, np.asarray(freqs_hz, dtype=float)) @ K
@@ -264,7 +268,8 @@ def coupled_loops(
 
     def parts(f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         Q = precompensated_response(p, L_fx, k21, f)
-        return Q, actuation_response(gains_x, period, delay, f), actuation_response(gains_theta, period, delay, f)
+        c1 = actuation_response(gains_x, period, delay, f)
+        return Q, c1, actuation_response(gains_theta, period, delay, f)
 
     def loop_x(f: np.ndarray) -> np.ndarray:
         Q, c1, c2 = parts(f)
@@ -486,5 +491,6 @@ def margins_table(analyses: Sequence[FineStageAnalysis]) -> list[dict[str, objec
     for an in analyses:
         for model, pair in (("nominal", an.nominal), ("coupled", an.coupled)):
             for name, lm in (("x", pair.x), ("theta", pair.theta)):
-                rows.append({"L_fx": an.L_fx, "delay": an.delay, "model": model, "loop": name, **lm.to_dict()})
+                row = {"L_fx": an.L_fx, "delay": an.delay, "model": model, "loop": name}
+                rows.append({**row, **lm.to_dict()})
     return rows

@@ -26,13 +26,17 @@ Both loops get their dominant closed-loop dynamics at w_b = 2 pi f_b, from one f
 
 Why, from the options compared on Table 1 with controller/analysis/margins.py (full coupled
 model, worst case over L_fx = 0, 0.033, 0.051, T = 1 ms, D = 1 ms) and a linear simulation
-of the paper's 100 um x step:
+of the paper's 100 um x step (D = 0.3 ms; overshoot, peak force F_peak):
 
   option (x / theta)        x: |S|pk PM   GM    T-3dB  overshoot F_peak  theta: |S|pk PM   GM
   quad / quad               2.0 dB   66   23.7  9.7 Hz   1 %     4 N     10.7 dB  -37  3.0 dB
   (0.7,3) / (0.7,3)         2.8 dB   52   16.2  24 Hz   13 %    19 N      2.5 dB   74 14.4 dB
   (0.7,4) / (0.7,4)         3.1 dB   54   14.2  30 Hz   12 %    31 N      3.2 dB   62 13.5 dB
   quad / (0.7,4)  (chosen)  2.1 dB   72   23.9  9.7 Hz   0 %     4 N      3.3 dB   64 13.5 dB
+
+(T-3dB: continuous, nominal plant. PM and GM: the crossing nearest the critical value; the
+quadruple pole's -37 deg on theta, with a stable closed loop, means 37 deg of phase lead at
+that crossover would reach -1: a fragile loop.)
 
 * x: the quadruple pole is the only option whose T really has a 10 Hz bandwidth (9.7 Hz
   continuous, 10.3-11.8 Hz sampled with D = 0.3-1 ms); faster real poles bring the PID's
@@ -50,7 +54,7 @@ The -3 dB bandwidth of T this gives (continuous, nominal plant): 9.7 Hz on x. On
 the PID's zeros are a lightly damped pair at 8.4 Hz (zeta 0.07), forced by pole placement
 on a plant whose mode (17.4 Hz) is above the requested poles: T drops below -3 dB first at
 4.4 Hz, notches to -19 dB at 8.4 Hz, recovers to -0.7 dB near 21 Hz and falls through
--3 dB again at 39 Hz. Theta's reference is zero in the paper, so its job is rejecting the
+-3 dB again at 38 Hz. Theta's reference is zero in the paper, so its job is rejecting the
 g21 coupling, which |S| (peak 3.3 dB) describes better than T.
 
 Discretisation (`DiscretePid`)
@@ -156,7 +160,8 @@ def design_pid_by_pole_placement(plant_den: Sequence[float], poles: Sequence[com
             f"-c/m = {-c / m:.4g} (the plant's own damping)"
         )
     tau = 1.0 / excess
-    return PidGains(kp=tau * m * a1 - k, ki=tau * m * a0, kd=tau * m * a2 - tau * k - c, tau=tau)
+    kp, ki, kd = tau * m * a1 - k, tau * m * a0, tau * m * a2 - tau * k - c
+    return PidGains(kp=float(kp), ki=float(ki), kd=float(kd), tau=float(tau))
 
 
 def closed_loop_characteristic(plant_den: Sequence[float], gains: PidGains) -> np.ndarray:

@@ -1,0 +1,101 @@
+"""Starting the two daemons as real OS processes on a bus of their own, for the tests."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+
+from canwire.bus import fresh_udp_bus
+
+ROOT = Path(__file__).resolve().parent.parent
+RIGS = ROOT / "rigs"
+STOP_TIMEOUT_S = 15.0
+
+
+@dataclass(frozen=True)
+class UdpBus:
+    group: str
+    port: int
+
+    @classmethod
+    def fresh(cls) -> "UdpBus":
+        return cls(*fresh_udp_bus())
+
+    def args(self) -> list[str]:
+        return ["--interface", "udp_multicast", "--channel", self.group, "--port", str(self.port)]
+
+    def open(self) -> can.BusABC:
+        return can.Bus(interface="udp_multicast", channel=self.group, port=self.port)
+
+
+def env() -> dict[str, str]:
+    environment = dict(os.environ)
+    environment["PYTHONPATH"] = str(ROOT) + os.pathsep + environment.get("PYTHONPATH", "")
+    return environment
+
+
+def start_emulator(bus: UdpBus, tmp: Path, rig: str = "fine_stage", *extra: str) -> subprocess.Popen:
+    command = [sys.executable, "-m", "emulator", "--config", str(RIGS / rig / "emulator.toml"), *bus.args(),
+               "--results", str(tmp / "emulator.json"), *extra]
+    return subprocess.Popen(command, stderr=open(tmp / "emulator.log", "w"), env=env(), cwd=ROOT)
+
+
+def controller_command(bus: UdpBus, tmp: Path, rig: str = "fine_stage", *extra: str) -> list[str]:
+    return [sys.executable, "-m", "controller", "--config", str(RIGS / rig / "controller.toml"), *bus.args(),
+            "--results", str(tmp / "controller.json"), *extra]
+
+
+def stop(process: subprocess.Popen, sig: int = signal.SIGTERM) -> int:
+    if process.poll() is None:
+        process.send_signal(sig)
+    try:
+        return process.wait(timeout=STOP_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        return process.wait()
+
+
+@dataclass
+class Run:
+    returncode: int
+    stdout: str
+    stderr: str
+    controller: dict | None
+    emulator: dict | None
+
+
+def run_pair(tmp: Path, *controller_args: str, rig: str = "fine_stage", emulator_args: tuple[str, ...] = (),
+             bus: UdpBus | None = None) -> Run:
+    """Emulator in the background, controller to completion, emulator stopped with SIGTERM."""
+    bus = bus or UdpBus.fresh()
+    tmp.mkdir(parents=True, exist_ok=True)
+    emulator = start_emulator(bus, tmp, rig, *emulator_args)
+    try:
+        done = subprocess.run(controller_command(bus, tmp, rig, *controller_args), capture_output=True,
+                              text=True, env=env(), cwd=ROOT, timeout=300)
+    finally:
+        stop(emulator)
+    return Run(done.returncode, done.stdout, done.stderr, read_json(tmp / "controller.json"),
+               read_json(tmp / "emulator.json"))
+
+
+def read_json(path: Path) -> dict | None:
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def wait_for_line(path: Path, text: str, timeout_s: float = 60.0) -> None:
+    """Poll a log file until `text` appears (for a process that has reached a phase)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists() and text in path.read_text():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"{text!r} never appeared in {path}")

@@ -1,0 +1,203 @@
+"""Bad rig configs fail with one line that names the problem; the shipped configs agree.
+
+Each case copies the shipped fine-stage configs, plant and DBC into tmp_path, breaks one
+thing, and expects canwire.config.ConfigError whose text is one line naming the key or name.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from canwire.config import ConfigError
+from controller.config import load_controller_config
+from emulator.config import load_emulator_config
+
+ROOT = Path(__file__).resolve().parent.parent
+RIG = ROOT / "rigs" / "fine_stage"
+DBC = ROOT / "dbc" / "fine_stage.dbc"
+
+LOADERS = {"emulator": load_emulator_config, "controller": load_controller_config}
+
+
+@pytest.fixture
+def rig(tmp_path: Path) -> Path:
+    """A copy of the rig in tmp_path: emulator.toml, controller.toml, plant.toml, fine_stage.dbc."""
+    for toml in RIG.glob("*.toml"):
+        shutil.copy(toml, tmp_path / toml.name)
+    shutil.copy(DBC, tmp_path / "fine_stage.dbc")
+    for side in LOADERS:
+        path = tmp_path / f"{side}.toml"
+        replace(path, r'^dbc = "[^"]*"', 'dbc = "fine_stage.dbc"')
+        replace(path, r'^plant = "[^"]*"', 'plant = "plant.toml"')
+    return tmp_path
+
+
+def replace(path: Path, pattern: str, new: str, count: int = 1) -> None:
+    """Replace the first `count` matches of a line pattern; the pattern must be there."""
+    text = path.read_text(encoding="utf-8")
+    changed, n = re.subn(pattern, new, text, count=count, flags=re.MULTILINE)
+    assert n == count, f"{pattern!r} not found in {path.name}"
+    path.write_text(changed, encoding="utf-8")
+
+
+def expect_error(side: str, rig: Path, *mentions: str) -> str:
+    with pytest.raises(ConfigError) as info:
+        LOADERS[side](rig / f"{side}.toml")
+    message = str(info.value)
+    assert message.strip(), "empty error"
+    assert "\n" not in message and "\r" not in message, f"not one line: {message!r}"
+    for word in mentions:
+        assert word in message, f"{word!r} not in {message!r}"
+    return message
+
+
+@pytest.mark.parametrize("side", LOADERS)
+def test_the_copied_rig_loads(rig: Path, side: str) -> None:
+    # The baseline of every mutation below: unbroken, the copy loads.
+    config = LOADERS[side](rig / f"{side}.toml")
+    assert config.path == (rig / f"{side}.toml").resolve()
+    assert config.db.get_message_by_name("VCM1_Command").frame_id == 0x201
+
+
+# (side, file to break, line pattern, replacement, words the error must contain)
+CASES = [
+    # missing keys
+    ("emulator", "emulator.toml", r"^substeps_per_period = .*$", "", ["timing.substeps_per_period", "missing"]),
+    ("emulator", "emulator.toml", r"^heartbeat_period_s = .*$", "", ["timing.heartbeat_period_s", "missing"]),
+    ("emulator", "emulator.toml", r"^watchdog_cycles = .*$", "", ["drives[0].watchdog_cycles", "missing"]),
+    ("emulator", "emulator.toml", r"^L_fx2 = .*$", "", ["geometry.L_fx2", "missing"]),
+    ("emulator", "emulator.toml", r"^crc_signal = .*$", "", ["e2e.crc_signal", "missing"]),
+    ("controller", "controller.toml", r"^bitrate = .*$", "", ["bus.bitrate", "missing"]),
+    ("controller", "controller.toml", r"^L_fx1 = .*$", "", ["actuation.L_fx1", "missing"]),
+    ("controller", "controller.toml", r"^stale_feedback_cycles = .*$", "", ["timing.stale_feedback_cycles", "missing"]),
+    ("controller", "controller.toml", r"^counter_signal = .*$", "", ["e2e.counter_signal", "missing"]),
+    # wrong types
+    ("emulator", "emulator.toml", r"^substeps_per_period = .*$", 'substeps_per_period = "10"', ["timing.substeps_per_period", "expected int"]),
+    ("emulator", "emulator.toml", r"^L_fx1 = .*$", 'L_fx1 = "0.078"', ["geometry.L_fx1", "expected float"]),
+    ("emulator", "emulator.toml", r"^limit = .*$", "limit = true", ["drives[0].limit", "expected float"]),
+    ("emulator", "emulator.toml", r"^period_s = .*$", "period_s = [0.001]", ["timing.period_s", "expected float"]),
+    ("controller", "controller.toml", r"^stale_feedback_cycles = .*$", "stale_feedback_cycles = 5.0", ["timing.stale_feedback_cycles", "expected int"]),
+    ("controller", "controller.toml", r"^decoupling = .*$", "decoupling = 1", ["actuation.decoupling", "expected str"]),
+    ("controller", "controller.toml", r"^step_m = .*$", 'step_m = "100e-6"', ["scenario.step_m", "expected float"]),
+    # unknown plant parameter (the plant file is shared, so both sides see it)
+    ("emulator", "plant.toml", r"\Z", "M_x3 = 1.0\n", ["M_x3", "unknown"]),
+    ("controller", "plant.toml", r"\Z", "M_x3 = 1.0\n", ["M_x3", "unknown"]),
+    # a message that is not in the DBC
+    ("emulator", "emulator.toml", r'^emcy = "VCM1_EMCY"$', 'emcy = "VCM1_EMCX"', ["VCM1_EMCX"]),
+    ("emulator", "emulator.toml", r'^message = "XSENS_Position"$', 'message = "XSENS_Pos"', ["XSENS_Pos"]),
+    ("emulator", "emulator.toml", r'message = "VCM2_Command"', 'message = "VCM9_Command"', ["VCM9_Command"]),
+    ("emulator", "emulator.toml", r'^message = "SYNC"$', 'message = "SYNCH"', ["SYNCH"]),
+    ("controller", "controller.toml", r'^emcy = "VCM1_EMCY"$', 'emcy = "VCM1_EMCX"', ["VCM1_EMCX"]),
+    ("controller", "controller.toml", r'^message = "TRUTH_Xm"$', 'message = "TRUTH_X"', ["TRUTH_X"]),
+    ("controller", "controller.toml", r'message = "THY_Feedback"', 'message = "THY_Feedbak"', ["THY_Feedbak"]),
+    # a signal that is not in the message
+    ("emulator", "emulator.toml", r'setpoint = "ForceSetpoint"', 'setpoint = "ForceSetPoint"', ["ForceSetPoint"]),
+    ("emulator", "emulator.toml", r'actual = "ActualTorque"', 'actual = "ActualForce"', ["ActualForce", "THY_Feedback"]),
+    ("emulator", "emulator.toml", r'^signal = "Position"$', 'signal = "Angle"', ["Angle", "XSENS_Position"]),
+    ("controller", "controller.toml", r'statusword = "Statusword"', 'statusword = "StatusWord"', ["StatusWord"]),
+    ("controller", "controller.toml", r'^signal = "ThetaYTrue"$', 'signal = "ThetaY"', ["ThetaY"]),
+    ("controller", "controller.toml", r'^nmt_state_signal = .*$', 'nmt_state_signal = "NMT"', ["NMT"]),
+    # a drive limit beyond the DBC range
+    ("emulator", "emulator.toml", r"^limit = 20\.0", "limit = 31.0", ["ActualForce", "31.0", "limit"]),
+    ("emulator", "emulator.toml", r"^limit = 2\.0", "limit = 3.5", ["ActualTorque", "3.5", "limit"]),
+    ("controller", "controller.toml", r"^limit = 20\.0", "limit = 31.0", ["ForceSetpoint", "31.0", "limit"]),
+    ("controller", "controller.toml", r"^limit = 2\.0", "limit = 3.5", ["TorqueSetpoint", "3.5", "limit"]),
+    # substeps below the floor
+    ("emulator", "emulator.toml", r"^substeps_per_period = .*$", "substeps_per_period = 9", ["timing.substeps_per_period", "10", "9"]),
+    ("emulator", "emulator.toml", r"^substeps_per_period = .*$", "substeps_per_period = 0", ["timing.substeps_per_period"]),
+    # a DBC that does not parse
+    ("emulator", "fine_stage.dbc", r"^BO_ 513 VCM1_Command: 6 CTRL$", "BO_ 513 VCM1_Command 6 CTRL", ["dbc", "does not parse"]),
+    ("controller", "fine_stage.dbc", r"^BO_ 513 VCM1_Command: 6 CTRL$", "BO_ 513 VCM1_Command 6 CTRL", ["dbc", "does not parse"]),
+    # overlapping signals: the DBC parses only when not strict
+    ("emulator", "fine_stage.dbc", r"^ SG_ ForceSetpoint : 16\|", " SG_ ForceSetpoint : 12|", ["dbc", "overlapping"]),
+    ("controller", "fine_stage.dbc", r"^ SG_ ForceSetpoint : 16\|", " SG_ ForceSetpoint : 12|", ["dbc", "overlapping"]),
+    # a DBC path that points nowhere (and a plant file likewise)
+    ("emulator", "emulator.toml", r'^dbc = .*$', 'dbc = "no_such.dbc"', ["dbc", "not found", "no_such.dbc"]),
+    ("controller", "controller.toml", r'^dbc = .*$', 'dbc = "no_such.dbc"', ["dbc", "not found", "no_such.dbc"]),
+    ("emulator", "emulator.toml", r'^plant = .*$', 'plant = "no_plant.toml"', ["plant", "not found", "no_plant.toml"]),
+    ("controller", "controller.toml", r'^plant = .*$', 'plant = "no_plant.toml"', ["plant", "not found", "no_plant.toml"]),
+]
+
+
+@pytest.mark.parametrize(
+    "side, file, pattern, new, mentions",
+    CASES,
+    ids=[f"{c[0]}-{c[1]}-{c[3].strip() or 'removed ' + c[2]}" for c in CASES],
+)
+def test_bad_config_fails_with_one_line(rig: Path, side: str, file: str, pattern: str, new: str, mentions: list[str]) -> None:
+    replace(rig / file, pattern, new)
+    expect_error(side, rig, *mentions)
+
+
+@pytest.mark.parametrize("side", LOADERS)
+def test_missing_dbc_file(rig: Path, side: str) -> None:
+    (rig / "fine_stage.dbc").unlink()
+    expect_error(side, rig, "dbc", "not found", "fine_stage.dbc")
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="emulator/config.py and controller/config.py _load_db re-wrap the ConfigError of "
+    "path_to('dbc') (a ValueError) with a second '<file>: dbc: ' prefix",
+)
+@pytest.mark.parametrize("side", LOADERS)
+def test_missing_dbc_file_names_the_config_once(rig: Path, side: str) -> None:
+    (rig / "fine_stage.dbc").unlink()
+    message = expect_error(side, rig, "dbc", "not found")
+    assert message.count(f"{side}.toml") == 1, message
+
+
+@pytest.mark.parametrize("side", LOADERS)
+def test_dbc_that_is_not_a_dbc(rig: Path, side: str) -> None:
+    (rig / "fine_stage.dbc").write_text("this is not a DBC file ;;;\n", encoding="utf-8")
+    expect_error(side, rig, "dbc", "does not parse")
+
+
+@pytest.mark.parametrize("side", LOADERS)
+def test_config_that_is_not_toml(rig: Path, side: str) -> None:
+    replace(rig / f"{side}.toml", r"^\[timing\]$", "[timing")
+    expect_error(side, rig, f"{side}.toml", "TOML")
+
+
+@pytest.mark.parametrize("side", LOADERS)
+def test_missing_config_file(tmp_path: Path, side: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        LOADERS[side](tmp_path / "nowhere.toml")
+    assert "\n" not in str(info.value) and "nowhere.toml" in str(info.value)
+
+
+# ---- the shipped configs agree with each other ---------------------------------------------
+
+
+def test_shipped_configs_agree_on_actuation_heights() -> None:
+    emulator = load_emulator_config(RIG / "emulator.toml")
+    controller = load_controller_config(RIG / "controller.toml")
+    assert tuple(emulator.actuator_heights) == (controller.actuation.L_fx1, controller.actuation.L_fx2)
+    assert emulator.actuator_heights[0] != emulator.actuator_heights[1]
+
+
+def test_shipped_configs_point_at_the_same_plant_and_dbc() -> None:
+    paths = {}
+    for side in LOADERS:
+        path = RIG / f"{side}.toml"
+        with open(path, "rb") as f:
+            values = tomllib.load(f)
+        paths[side] = {key: (path.parent / values[key]).resolve() for key in ("plant", "dbc")}
+    assert paths["emulator"]["plant"] == paths["controller"]["plant"] == (RIG / "plant.toml").resolve()
+    assert paths["emulator"]["dbc"] == paths["controller"]["dbc"] == DBC.resolve()
+    assert (RIG / "plant.toml").is_file() and DBC.is_file()
+
+
+def test_shipped_plant_and_model_carry_the_same_numbers() -> None:
+    emulator = load_emulator_config(RIG / "emulator.toml")
+    controller = load_controller_config(RIG / "controller.toml")
+    with open(RIG / "plant.toml", "rb") as f:
+        plant = tomllib.load(f)
+    for key, value in plant.items():
+        assert getattr(emulator.plant, key) == value, key
+        assert getattr(controller.model, key) == value, key

@@ -1,0 +1,234 @@
+"""Loop margins on the full coupled fine-stage model, sampled-data effects, MIMO stability."""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import signal
+from scipy.integrate import quad_vec
+from scipy.linalg import expm
+from scipy.optimize import brentq
+
+from controller.analysis.margins import (
+    analyse_fine_stage,
+    coupled_margins,
+    coupled_state_space,
+    discretize_with_delay,
+    loop_margins,
+    mimo_stability,
+    nominal_loops,
+    nominal_margins,
+)
+from controller.laws.pid import PidGains, default_pole_set, design_pid_by_pole_placement, discretize_pid
+from controller.models.fine_stage import (
+    FineStageModelParams,
+    frequency_response,
+    nominal_theta_plant,
+    nominal_x_plant,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+PLANT_TOML = ROOT / "rigs" / "fine_stage" / "plant.toml"
+T = 1e-3
+PAPER_L_FX = (0.0, 0.033, 0.051)
+
+
+@pytest.fixture(scope="module")
+def params() -> FineStageModelParams:
+    return FineStageModelParams.from_mapping(tomllib.loads(PLANT_TOML.read_text()))
+
+
+@pytest.fixture(scope="module")
+def gains(params: FineStageModelParams) -> tuple[PidGains, PidGains]:
+    gx = design_pid_by_pole_placement(nominal_x_plant(params)[1], default_pole_set(10.0, "x"))
+    gt = design_pid_by_pole_placement(nominal_theta_plant(params)[1], default_pole_set(10.0, "theta"))
+    return gx, gt
+
+
+def _continuous(num: list[float], den: list[float]):
+    return lambda f: np.polyval(num, 2j * math.pi * f) / np.polyval(den, 2j * math.pi * f)
+
+
+# --- textbook loops ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("K", [1.0, 4.0])
+def test_integrator_plus_lag_phase_margin(K: float) -> None:
+    """L = K / (s (s + 1)): |L(j wc)| = 1 at wc^2 = (sqrt(1 + 4 K^2) - 1) / 2, PM = 90 - atan(wc)."""
+    m = loop_margins(_continuous([K], [1.0, 1.0, 0.0]), f_max_hz=100.0)
+    wc = math.sqrt((math.sqrt(1 + 4 * K**2) - 1) / 2)
+    assert m.phase_margin_hz == pytest.approx(wc / (2 * math.pi), rel=1e-9)
+    assert m.phase_margin_deg == pytest.approx(90 - math.degrees(math.atan(wc)), abs=1e-7)
+    assert m.gain_margin_db is None and m.gain_margin_hz is None  # phase never reaches -180
+    if K == 1.0:
+        assert m.phase_margin_deg == pytest.approx(51.827, abs=1e-3)
+
+
+def test_third_order_lag_gain_and_phase_margin() -> None:
+    """L = 4 / (s + 1)^3: phase -180 at w = sqrt(3) where |L| = 1/2; |L| = 1 at w^2 = 4^(2/3) - 1."""
+    K = 4.0
+    loop = _continuous([K], [1.0, 3.0, 3.0, 1.0])
+    m = loop_margins(loop, f_max_hz=100.0)
+    assert m.gain_margin_db == pytest.approx(20 * math.log10(8 / K), abs=1e-8)
+    assert m.gain_margin_hz == pytest.approx(math.sqrt(3) / (2 * math.pi), rel=1e-9)
+    wc = math.sqrt(K ** (2 / 3) - 1)
+    assert m.phase_margin_hz == pytest.approx(wc / (2 * math.pi), rel=1e-9)
+    assert m.phase_margin_deg == pytest.approx(180 - 3 * math.degrees(math.atan(wc)), abs=1e-7)
+    # |S| peak and T bandwidth against brute force on a much finer grid
+    f = np.linspace(0.01, 2.0, 400_001)
+    L = loop(f)
+    S, Tm = np.abs(1 / (1 + L)), np.abs(L / (1 + L))
+    assert m.sensitivity_peak_db == pytest.approx(20 * math.log10(S.max()), abs=1e-6)
+    assert m.sensitivity_peak_hz == pytest.approx(f[np.argmax(S)], abs=1e-4)
+    # T(0) = 0.8 here, so the first |T| < 1/sqrt(2) is past its resonance
+    assert m.bandwidth_hz == pytest.approx(f[np.argmax(Tm < 1 / math.sqrt(2))], abs=1e-4)
+
+
+def test_unstable_loop_has_negative_margins() -> None:
+    """L = 20 / (s + 1)^3 is closed-loop unstable (gain above 8)."""
+    m = loop_margins(_continuous([20.0], [1.0, 3.0, 3.0, 1.0]), f_max_hz=100.0)
+    assert m.gain_margin_db == pytest.approx(20 * math.log10(8 / 20), abs=1e-8)
+    assert m.phase_margin_deg < 0
+
+
+# --- sampled-data model ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("loop_index", [0, 1])
+def test_zoh_approximation_matches_exact_discrete_loop(
+    params: FineStageModelParams, gains: tuple[PidGains, PidGains], loop_index: int
+) -> None:
+    """C(z) ZOH(jw) P(jw) against C(z) P_zoh(z) (exact at the samples): same margins."""
+    den = (nominal_x_plant(params)[1], nominal_theta_plant(params)[1])[loop_index]
+    g = gains[loop_index]
+    num_p, den_p, _ = signal.cont2discrete(([1.0], den), T, method="zoh")
+    num_c, den_c = discretize_pid(g, T)
+
+    def exact(f: np.ndarray) -> np.ndarray:
+        z = np.exp(2j * math.pi * f * T)
+        controller = np.polyval(num_c, z) / np.polyval(den_c, z)
+        return controller * np.polyval(np.ravel(num_p), z) / np.polyval(den_p, z)
+
+    ref = loop_margins(exact, 0.5 / T)
+    got = loop_margins(nominal_loops(params, g, g, T, 0.0)[loop_index], 0.5 / T)
+    assert got.gain_margin_db == pytest.approx(ref.gain_margin_db, abs=0.1)
+    assert got.phase_margin_deg == pytest.approx(ref.phase_margin_deg, abs=0.1)
+    assert got.sensitivity_peak_db == pytest.approx(ref.sensitivity_peak_db, abs=0.01)
+
+
+def test_delay_costs_phase_margin(params: FineStageModelParams, gains: tuple[PidGains, PidGains]) -> None:
+    short = nominal_margins(params, *gains, T, 0.3e-3)
+    long = nominal_margins(params, *gains, T, 1e-3)
+    for a, b in ((short.x, long.x), (short.theta, long.theta)):
+        assert b.phase_margin_hz == pytest.approx(a.phase_margin_hz, rel=1e-6)  # the gain is untouched
+        lost = a.phase_margin_deg - b.phase_margin_deg
+        assert lost == pytest.approx(0.7e-3 * 360 * a.phase_margin_hz, rel=1e-6)
+
+
+def test_documented_bandwidths(params: FineStageModelParams, gains: tuple[PidGains, PidGains]) -> None:
+    """The -3 dB bandwidths of T quoted in controller/laws/pid.py (continuous, nominal)."""
+    cases = (
+        (gains[0], nominal_x_plant(params)[1], 9.6, 9.8),
+        (gains[1], nominal_theta_plant(params)[1], 4.3, 4.5),
+    )
+    for g, den, lo, hi in cases:
+        num, cden = g.tf()
+        m = loop_margins(_continuous(list(num), list(np.polymul(cden, den))), 500.0)
+        assert lo < m.bandwidth_hz < hi
+
+
+# --- state space --------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("L_fx", [-0.021, 0.0, 0.033, 0.051, 0.078])
+def test_state_space_realisation_is_the_model(params: FineStageModelParams, L_fx: float) -> None:
+    A, B, C = coupled_state_space(params, L_fx)
+    assert A.shape == (4, 4) and B.shape == (4, 2) and C.shape == (2, 4)  # minimal: McMillan degree 4
+    f = np.logspace(-1, 3, 60)
+    H = np.array([C @ np.linalg.solve(2j * math.pi * fk * np.eye(4) - A, B) for fk in f])
+    np.testing.assert_allclose(H, frequency_response(params, L_fx, f), rtol=1e-9, atol=0)
+
+
+def test_delayed_discretisation(params: FineStageModelParams) -> None:
+    A, B, C = coupled_state_space(params, 0.0)
+    Ad_ref, Bd_ref, *_ = signal.cont2discrete((A, B, C, np.zeros((2, 2))), T, method="zoh")
+    Ad, late, early, n = discretize_with_delay(A, B, T, 0.0)
+    np.testing.assert_allclose(Ad, Ad_ref, rtol=1e-12)
+    np.testing.assert_allclose(late, Bd_ref, rtol=1e-12)
+    assert n == 0 and not early.any()
+    _, late, early, n = discretize_with_delay(A, B, T, 2 * T)
+    assert n == 2 and not early.any()
+    np.testing.assert_allclose(late, Bd_ref, rtol=1e-12)
+    d = 0.3e-3
+    Ad, late, early, n = discretize_with_delay(A, B, T, T + d)
+    assert n == 1
+    np.testing.assert_allclose(late + early, Bd_ref, rtol=1e-9)  # a constant input sees no delay
+    gamma = lambda h: quad_vec(lambda s: expm(A * s) @ B, 0.0, h, epsabs=0, epsrel=1e-12)[0]  # noqa: E731
+    np.testing.assert_allclose(late, gamma(T - d), rtol=1e-9)
+    np.testing.assert_allclose(early, expm(A * (T - d)) @ gamma(d), rtol=1e-9)
+
+
+# --- the fine stage ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("L_fx", PAPER_L_FX)
+def test_full_coupled_margins_are_positive_and_the_loop_stable(
+    params: FineStageModelParams, gains: tuple[PidGains, PidGains], L_fx: float
+) -> None:
+    an = analyse_fine_stage(params, L_fx, *gains, T, 0.3e-3)
+    for m in (an.coupled.x, an.coupled.theta, an.nominal.x, an.nominal.theta):
+        assert m.gain_margin_db is not None and 6.0 < m.gain_margin_db < math.inf
+        assert m.phase_margin_deg is not None and 30.0 < m.phase_margin_deg < 180.0
+        assert 0.0 < m.sensitivity_peak_db < 6.0
+        assert m.bandwidth_hz is not None and 0.0 < m.bandwidth_hz < 0.5 / T
+    assert an.mimo.stable and an.mimo.spectral_radius < 1.0
+
+
+def test_coupling_changes_the_loops_but_not_the_nominal(
+    params: FineStageModelParams, gains: tuple[PidGains, PidGains]
+) -> None:
+    at = {L: analyse_fine_stage(params, L, *gains, T, 0.3e-3) for L in PAPER_L_FX}
+    assert at[0.0].nominal == at[0.051].nominal
+    assert at[0.0].coupled.x.phase_margin_deg != pytest.approx(at[0.051].coupled.x.phase_margin_deg, abs=0.5)
+    assert at[0.0].coupled.x.phase_margin_deg != pytest.approx(at[0.0].nominal.x.phase_margin_deg, abs=0.5)
+
+
+def test_large_delay_destabilises_and_agrees_with_the_phase_margin(
+    params: FineStageModelParams, gains: tuple[PidGains, PidGains]
+) -> None:
+    assert not mimo_stability(params, 0.0, *gains, T, 10e-3).stable
+    assert mimo_stability(params, 0.0, *gains, T, 10e-3).spectral_radius > 1.0
+    # the delay where the MIMO loop goes unstable vs the one the loop-at-a-time PM predicts
+    d_crit = brentq(lambda D: mimo_stability(params, 0.0, *gains, T, D).spectral_radius - 1.0, 1e-3, 10e-3)
+    m = coupled_margins(params, 0.0, *gains, T, 1e-3)
+    predicted = 1e-3 + min(
+        lm.phase_margin_deg / 360.0 / lm.phase_margin_hz for lm in (m.x, m.theta)
+    )
+    assert d_crit == pytest.approx(predicted, rel=0.1)
+
+
+@pytest.mark.parametrize(("L_phys", "k21"), [(0.0285, -0.0285), (0.0285, 0.0225), (-0.021, 0.054)])
+def test_precompensator_is_an_actuation_point_shift_for_the_margins(
+    params: FineStageModelParams, gains: tuple[PidGains, PidGains], L_phys: float, k21: float
+) -> None:
+    with_k = analyse_fine_stage(params, L_phys, *gains, T, 0.3e-3, k21=k21)
+    shifted = analyse_fine_stage(params, L_phys + k21, *gains, T, 0.3e-3)
+    for a, b in ((with_k.coupled.x, shifted.coupled.x), (with_k.coupled.theta, shifted.coupled.theta)):
+        for key, value in a.to_dict().items():
+            assert value == pytest.approx(b.to_dict()[key], rel=1e-6), key
+    assert with_k.mimo.spectral_radius == pytest.approx(shifted.mimo.spectral_radius, rel=1e-9)
+
+
+def test_results_serialise_to_json(params: FineStageModelParams, gains: tuple[PidGains, PidGains]) -> None:
+    an = analyse_fine_stage(params, 0.033, *gains, T, 1e-3)
+    data = json.loads(an.to_json())
+    assert data["coupled"]["theta"]["phase_margin_deg"] == pytest.approx(an.coupled.theta.phase_margin_deg)
+    assert data["mimo"]["stable"] is True
+    textbook = loop_margins(_continuous([1.0], [1.0, 1.0, 0.0]), 100.0)
+    assert json.loads(json.dumps(textbook.to_dict()))["gain_margin_db"] is None
+    assert all(isinstance(v, (float, type(None))) for v in textbook.to_dict().values())
