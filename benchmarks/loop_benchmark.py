@@ -53,10 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-# ---- child processes -------------------------------------------------------------------
-
-
 def stop(proc: subprocess.Popen) -> None:
+    """SIGTERM (the daemons then write their results), and kill if it is still there after a while."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
         try:
@@ -78,9 +76,6 @@ def child(cmd: list[str], **popen_kwargs) -> Iterator[subprocess.Popen]:
 
 def tail(path: Path, lines: int = 5) -> str:
     return "\n".join(path.read_text(errors="replace").splitlines()[-lines:]) if path.exists() else ""
-
-
-# ---- baselines ---------------------------------------------------------------------------
 
 
 def sleep_floor(period: float, seconds: float) -> dict | None:
@@ -115,14 +110,15 @@ def echo(where: str) -> int:
         bus.shutdown()
 
 
-def await_pong(bus: can.BusABC, data: bytes, timeout: float) -> bool:
-    """Wait for the pong of `data`; our own pings come back too on udp_multicast and are skipped."""
-    until = time.perf_counter() + timeout
-    while (left := until - time.perf_counter()) > 0:
+def ping(bus: can.BusABC, data: bytes) -> float | None:
+    """Round trip of one ping to its pong, or None; our own pings come back too and are skipped."""
+    start = time.perf_counter()
+    bus.send(can.Message(arbitration_id=PING_ID, data=data, is_extended_id=False))
+    while (left := start + PING_TIMEOUT_S - time.perf_counter()) > 0:
         msg = bus.recv(timeout=left)
         if msg is not None and msg.arbitration_id == PONG_ID and bytes(msg.data) == data:
-            return True
-    return False
+            return time.perf_counter() - start
+    return None
 
 
 def ping_pong(count: int, warmup: int = 100) -> dict:
@@ -131,23 +127,13 @@ def ping_pong(count: int, warmup: int = 100) -> dict:
     with child([sys.executable, str(Path(__file__).resolve()), "--echo", where]):
         bus = open_udp(where)
         try:
-            hello = bytes([0xFF, 0xFF])
-            if not any(_ping(bus, hello) is not None for _ in range(50)):  # the echo is up
+            if not any(ping(bus, b"\xff\xff") is not None for _ in range(30)):  # wait for the echo to be up
                 raise RuntimeError("ping-pong: the echo process never answered")
-            rtts = [_ping(bus, bytes([i & 0xFF, (i >> 8) & 0x7F])) for i in range(warmup + count)][warmup:]
+            rtts = [ping(bus, bytes([i & 0xFF, (i >> 8) & 0x7F])) for i in range(warmup + count)][warmup:]
         finally:
             bus.shutdown()
     answered = [r for r in rtts if r is not None]
     return {"round_trip_s": distribution(answered), "lost": len(rtts) - len(answered)}
-
-
-def _ping(bus: can.BusABC, data: bytes) -> float | None:
-    start = time.perf_counter()
-    bus.send(can.Message(arbitration_id=PING_ID, data=data, is_extended_id=False))
-    return time.perf_counter() - start if await_pong(bus, data, PING_TIMEOUT_S) else None
-
-
-# ---- the daemons -------------------------------------------------------------------------
 
 
 def run_pair(pacing: str, period: float, duration: float, workdir: Path) -> tuple[dict, dict]:
@@ -173,75 +159,66 @@ def run_pair(pacing: str, period: float, duration: float, workdir: Path) -> tupl
 
 def realtime_figures(results: dict, emulator: dict) -> dict:
     cycle = results["cycle_time"]
-    cycles = cycle["cycles"] or 1
-    return {
-        "outcome": results["outcome"],
-        "cycles": cycle["cycles"],
-        "sync_lateness_s": cycle["sync_lateness_s"],
-        "busy_s": cycle["busy_s"],
-        "deadline_misses": cycle["deadline_misses"],
-        "deadline_miss_percent": 100.0 * cycle["deadline_misses"] / cycles,
-        "incomplete_feedback_cycles": cycle["incomplete_feedback_cycles"],
-        "incomplete_feedback_percent": 100.0 * cycle["incomplete_feedback_cycles"] / cycles,
-        "command_delay_after_sync_s": emulator.get("command_delay_after_sync_s"),
-    }
+    percent = 100.0 / (cycle["cycles"] or 1)
+    return {"outcome": results["outcome"], "cycles": cycle["cycles"], "sync_lateness_s": cycle["sync_lateness_s"],
+            "busy_s": cycle["busy_s"], "deadline_misses": cycle["deadline_misses"],
+            "deadline_miss_percent": cycle["deadline_misses"] * percent,
+            "incomplete_feedback_cycles": cycle["incomplete_feedback_cycles"],
+            "incomplete_feedback_percent": cycle["incomplete_feedback_cycles"] * percent,
+            "command_delay_after_sync_s": emulator.get("command_delay_after_sync_s")}
 
 
 def lockstep_figures(results: dict, round_trip: dict | None) -> dict:
-    cycle = results["cycle_time"]
-    busy = cycle["busy_s"]
-    ratio = busy["p50"] / round_trip["p50"] if busy and round_trip else None
+    cycle, busy = results["cycle_time"], results["cycle_time"]["busy_s"]
     return {"outcome": results["outcome"], "cycles": cycle["cycles"], "real_time_factor": cycle["real_time_factor"],
-            "wall_per_cycle_s": busy, "cycle_over_round_trip_p50": ratio}
+            "wall_per_cycle_s": busy,  # busy = SYNC sent to commands sent; lockstep starts the next cycle at once
+            "cycle_over_round_trip_p50": busy["p50"] / round_trip["p50"] if busy and round_trip else None}
 
 
 def command_delay_check(measured: dict | None, period: float) -> dict:
-    """The measured SYNC-to-command delay against the emulator.toml lockstep default."""
+    """The measured SYNC-to-command delay p50, rounded to the internal step, against emulator.toml."""
     timing = tomllib.loads(EMULATOR_CONFIG.read_text())["timing"]
-    step = period / timing["substeps_per_period"]
+    step, configured = period / timing["substeps_per_period"], timing["lockstep_command_delay_s"]
     suggested = round(measured["p50"] / step) * step if measured else None
-    return {"configured_s": timing["lockstep_command_delay_s"], "measured_p50_s": measured and measured["p50"],
-            "internal_step_s": step, "suggested_s": suggested}
-
-
-# ---- report ------------------------------------------------------------------------------
+    return {"configured_s": configured, "measured_p50_s": measured["p50"] if measured else None, "internal_step_s": step,
+            "suggested_s": suggested, "matches": None if suggested is None else abs(suggested - configured) < step / 2}
 
 
 def us(seconds: float | None) -> str:
-    return "     n/a" if seconds is None else f"{seconds * 1e6:8.1f}"
+    return "n/a" if seconds is None else f"{seconds * 1e6:.1f}"
 
 
 def dist_line(label: str, d: dict | None) -> str:
     d = d or {}
-    return f"  {label:<36} p50 {us(d.get('p50'))}  p99 {us(d.get('p99'))}  max {us(d.get('max'))}  us"
+    return f"  {label:<36}" + "".join(f" {k} {us(d.get(k)):>8}" for k in ("p50", "p99", "max")) + "  us"
+
+
+def fmt(value: float | None, spec: str) -> str:
+    return "n/a" if value is None else format(value, spec)
 
 
 def table(report: dict) -> str:
-    base, rt, ls, check = report["baseline"], report["realtime"], report["lockstep"], report["command_delay_check"]
-    factor = f"{ls['real_time_factor']:.3f}" if ls["real_time_factor"] is not None else "n/a"
-    ratio = f"{ls['cycle_over_round_trip_p50']:.2f}" if ls["cycle_over_round_trip_p50"] is not None else "n/a"
-    verdict = "n/a" if check["suggested_s"] is None else (
-        "matches" if abs(check["suggested_s"] - check["configured_s"]) < check["internal_step_s"] / 2 else "DIFFERS")
-    m = report["machine"]
+    base, rt, ls, check, m = (report[k] for k in ("baseline", "realtime", "lockstep", "command_delay_check", "machine"))
+    lost = base["ping_pong"]["lost"]
+    verdict = {True: "matches", False: "DIFFERS", None: "n/a"}[check["matches"]]
     return "\n".join([
-        f"canrig loop benchmark: period {report['period_s'] * 1e3:g} ms, {m['cpus']} CPUs, load {m['load_average']}, Python {m['python']}",
+        f"canrig loop benchmark: period {report['period_s'] * 1e3:g} ms, {m['cpus']} CPUs,"
+        f" load {m['load_average']}, Python {m['python']}",
         "baseline (no codec, no physics)",
         dist_line("sleep-only loop lateness", base["sleep_loop_lateness_s"]),
-        dist_line("udp_multicast ping-pong round trip", base["ping_pong"]["round_trip_s"])
-        + (f"  ({base['ping_pong']['lost']} lost)" if base["ping_pong"]["lost"] else ""),
+        dist_line("udp_multicast ping-pong round trip", base["ping_pong"]["round_trip_s"]) + (f"  ({lost} lost)" if lost else ""),
         f"realtime: {rt['cycles']} cycles, outcome {rt['outcome']}",
         dist_line("SYNC lateness", rt["sync_lateness_s"]),
         dist_line("cycle busy time", rt["busy_s"]),
         f"  {'deadline misses':<36} {rt['deadline_misses']} ({rt['deadline_miss_percent']:.2f} % of cycles)",
         f"  {'incomplete feedback':<36} {rt['incomplete_feedback_cycles']} ({rt['incomplete_feedback_percent']:.2f} % of cycles)",
         dist_line("SYNC-to-command delay (emulator)", rt["command_delay_after_sync_s"]),
-        f"  lockstep command delay: measured p50 {us(check['measured_p50_s']).strip()} us"
-        f" -> {us(check['suggested_s']).strip()} us at the {check['internal_step_s'] * 1e6:g} us internal step;"
-        f" emulator.toml says {check['configured_s'] * 1e6:g} us ({verdict})",
+        f"  lockstep command delay: measured p50 {us(check['measured_p50_s'])} us, {us(check['suggested_s'])} us at the"
+        f" {us(check['internal_step_s'])} us internal step; emulator.toml says {us(check['configured_s'])} us ({verdict})",
         f"lockstep: {ls['cycles']} cycles, outcome {ls['outcome']}",
-        f"  {'real-time factor':<36} {factor} simulated s per wall s",
+        f"  {'real-time factor':<36} {fmt(ls['real_time_factor'], '.3f')} simulated s per wall s",
         dist_line("wall time per cycle", ls["wall_per_cycle_s"]),
-        f"  {'lockstep cycle / ping-pong (p50)':<36} {ratio}",
+        f"  {'lockstep cycle / ping-pong (p50)':<36} {fmt(ls['cycle_over_round_trip_p50'], '.2f')}",
     ])
 
 

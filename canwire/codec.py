@@ -183,7 +183,12 @@ class BusCodec:
             signals = message.decode(data, decode_choices=False, scaling=not raw, allow_excess=False)
         except Exception:  # cantools raises several types for bad payloads
             return self._reject(frame, RxError.UNDECODABLE)
-        error = self._check_e2e(name, data, signals) or self._check_range(message, signals, raw)
+        # The sequence is checked last: a corrupt or out-of-range frame must not move it.
+        error = (
+            self._check_crc(name, data, signals)
+            or self._check_range(message, signals, raw)
+            or self._check_counter(name, signals)
+        )
         if error is not None:
             return self._reject(frame, error)
         self.stats.rx[name] += 1
@@ -196,21 +201,26 @@ class BusCodec:
             return False
         return message.is_extended_frame == frame.is_extended_id
 
-    def _check_e2e(self, name: str, data: bytes, signals: Mapping[str, float]) -> RxError | None:
+    def _check_crc(self, name: str, data: bytes, signals: Mapping[str, float]) -> RxError | None:
         slot = self._slots[name]
         if not slot.protected:
             return None
         zeroed = bytes(b & ~m & 0xFF for b, m in zip(data, slot.crc_mask))
-        if crc8_sae_j1850(zeroed) != int(signals[slot.crc_signal]):
-            return RxError.BAD_CRC
+        return None if crc8_sae_j1850(zeroed) == int(signals[slot.crc_signal]) else RxError.BAD_CRC
+
+    def _check_counter(self, name: str, signals: Mapping[str, float]) -> RxError | None:
+        slot = self._slots[name]
+        if not slot.protected:
+            return None
         counter = int(signals[slot.counter_signal])
         last = self._rx_counter.get(name)
         error = None if last is None else _counter_error(counter, last, slot.modulus)
-        if error is None or error is RxError.SKIPPED_COUNTER:
-            self._rx_counter[name] = counter  # a skip means lost frames: follow the sender
-        elif self._rx_rejects[name] + 1 >= RESYNC_AFTER_REJECTS:
-            self._rx_counter[name] = counter  # the sender restarted: follow it from now on
-        self._rx_rejects[name] = 0 if error is None else self._rx_rejects[name] + 1
+        # A skip means lost frames; many rejects in a row mean the sender restarted: follow it.
+        if error in (None, RxError.SKIPPED_COUNTER) or self._rx_rejects[name] + 1 >= RESYNC_AFTER_REJECTS:
+            self._rx_counter[name] = counter
+            self._rx_rejects[name] = 0
+        else:
+            self._rx_rejects[name] += 1
         return error
 
     def _check_range(self, message: Message, signals: Mapping[str, float], raw: bool) -> RxError | None:

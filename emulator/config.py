@@ -113,8 +113,9 @@ def load_emulator_config(path: str | Path, period_s: float | None = None) -> Emu
 
 
 def _load_db(top: Section) -> cantools.database.can.Database:
+    dbc_path = top.path_to("dbc")  # a missing file is already a ConfigError naming the key
     try:
-        return load_dbc(str(top.path_to("dbc")))
+        return load_dbc(str(dbc_path))
     except ValueError as exc:
         raise top.error("dbc", str(exc)) from None
 

@@ -371,11 +371,13 @@ def test_out_of_range_value(link: Link, db) -> None:
     # 31 N and -31 N fit the 16-bit signal (+-32.767 N) but not the DBC's [-30, 30] N.
     with pytest.raises(cantools.database.EncodeError):
         link.tx.encode(CMD, {"Controlword": 0x0F, "ForceSetpoint": 31.0})
+    link.deliver_genuine()
+    next_counter = (link.last_counter + 1) % 256
     for raw_force in (31000, -31000, 32767, -32768):
-        link.genuine()  # the sender's frame whose slot this bad frame stands for (not delivered)
-        bad = forge(db, CMD, {"Controlword": 0x0F, "ForceSetpoint": raw_force}, link.last_counter, raw=True)
-        assert bad.data[4] == link.last_counter
+        # the sequence's next counter and a correct CRC: only the range is wrong
+        bad = forge(db, CMD, {"Controlword": 0x0F, "ForceSetpoint": raw_force}, next_counter, raw=True)
         link.reject(bad, RxError.OUT_OF_RANGE)
+    link.deliver_genuine()  # rejected frames did not move the sequence: the sender's next one fits
     # Just inside the range is fine.
     link.genuine()
     link.accept(forge(db, CMD, {"Controlword": 0x0F, "ForceSetpoint": 30000}, link.last_counter, raw=True))
@@ -429,8 +431,8 @@ def test_nothing_is_poisoned_after_every_kind(link: Link, db) -> None:
     link.reject(forge(db, CMD, CMD_VALUES, (link.last_counter - 1) % 256), RxError.STALE_COUNTER)
     link.genuine()
     link.reject(link.genuine(), RxError.SKIPPED_COUNTER)
-    link.genuine()
-    link.reject(forge(db, CMD, {"Controlword": 0x0F, "ForceSetpoint": 31000}, link.last_counter, raw=True), RxError.OUT_OF_RANGE)
+    next_counter = (link.last_counter + 1) % 256  # the sequence's next value: only the range is wrong
+    link.reject(forge(db, CMD, {"Controlword": 0x0F, "ForceSetpoint": 31000}, next_counter, raw=True), RxError.OUT_OF_RANGE)
     link.reject(forge(db, CMD, CMD_VALUES, (link.last_counter - 5) % 256), RxError.STALE_COUNTER)
     assert sum(link.rx.stats.errors.values()) == 11
     result = link.deliver_genuine({"Controlword": 0x0F, "ForceSetpoint": -4.321})
@@ -597,13 +599,11 @@ def test_motorola_bad_frames(mdb) -> None:
     m_reject(rx, m_forge(mdb, M_VALUES, 4), RxError.STALE_COUNTER)  # 4 is behind 6
     m_accept(rx, tx.encode("Axis_Cmd", M_VALUES))  # 7: the stale one cost nothing
     m_reject(rx, m_forge(mdb, {**M_VALUES, "Velocity": 310.0}, 8), RxError.OUT_OF_RANGE)
-    tx.encode("Axis_Cmd", M_VALUES)  # 8: the sender's frame the out-of-range one stands for
-    m_accept(rx, tx.encode("Axis_Cmd", M_VALUES))  # 9
-    tx.encode("Axis_Cmd", M_VALUES)  # 10, lost
-    tx.encode("Axis_Cmd", M_VALUES)  # 11, lost
-    m_reject(rx, tx.encode("Axis_Cmd", M_VALUES), RxError.SKIPPED_COUNTER)  # 12
-    m_accept(rx, tx.encode("Axis_Cmd", M_VALUES))  # 13: followed
-    m_accept(rx, tx.encode("Axis_Cmd", M_VALUES))  # 14
+    m_accept(rx, tx.encode("Axis_Cmd", M_VALUES))  # 8: the rejected frame did not move the sequence
+    tx.encode("Axis_Cmd", M_VALUES)  # 9, lost
+    m_reject(rx, tx.encode("Axis_Cmd", M_VALUES), RxError.SKIPPED_COUNTER)  # 10
+    m_accept(rx, tx.encode("Axis_Cmd", M_VALUES))  # 11: followed
+    m_accept(rx, tx.encode("Axis_Cmd", M_VALUES))  # 12
     m_accept(rx, tx.encode("Axis_Cmd", M_VALUES))  # 15
     m_accept(rx, tx.encode("Axis_Cmd", M_VALUES))  # 0: wrap
     m_accept(rx, tx.encode("Axis_Cmd", M_VALUES))  # 1

@@ -140,11 +140,6 @@ def test_missing_dbc_file(rig: Path, side: str) -> None:
     expect_error(side, rig, "dbc", "not found", "fine_stage.dbc")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="emulator/config.py and controller/config.py _load_db re-wrap the ConfigError of "
-    "path_to('dbc') (a ValueError) with a second '<file>: dbc: ' prefix",
-)
 @pytest.mark.parametrize("side", LOADERS)
 def test_missing_dbc_file_names_the_config_once(rig: Path, side: str) -> None:
     (rig / "fine_stage.dbc").unlink()
