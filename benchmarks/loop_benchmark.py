@@ -160,7 +160,8 @@ def run_pair(pacing: str, period: float, duration: float, workdir: Path) -> tupl
 def realtime_figures(results: dict, emulator: dict) -> dict:
     cycle = results["cycle_time"]
     percent = 100.0 / (cycle["cycles"] or 1)
-    return {"outcome": results["outcome"], "cycles": cycle["cycles"], "sync_lateness_s": cycle["sync_lateness_s"],
+    return {"outcome": results["outcome"], "reason": results["reason"], "cycles": cycle["cycles"],
+            "sync_lateness_s": cycle["sync_lateness_s"],
             "busy_s": cycle["busy_s"], "deadline_misses": cycle["deadline_misses"],
             "deadline_miss_percent": cycle["deadline_misses"] * percent,
             "incomplete_feedback_cycles": cycle["incomplete_feedback_cycles"],
@@ -170,7 +171,8 @@ def realtime_figures(results: dict, emulator: dict) -> dict:
 
 def lockstep_figures(results: dict, round_trip: dict | None) -> dict:
     cycle, busy = results["cycle_time"], results["cycle_time"]["busy_s"]
-    return {"outcome": results["outcome"], "cycles": cycle["cycles"], "real_time_factor": cycle["real_time_factor"],
+    return {"outcome": results["outcome"], "reason": results["reason"], "cycles": cycle["cycles"],
+            "real_time_factor": cycle["real_time_factor"],
             "wall_per_cycle_s": busy,  # busy = SYNC sent to commands sent; lockstep starts the next cycle at once
             "cycle_over_round_trip_p50": busy["p50"] / round_trip["p50"] if busy and round_trip else None}
 
@@ -197,6 +199,10 @@ def fmt(value: float | None, spec: str) -> str:
     return "n/a" if value is None else format(value, spec)
 
 
+def outcome(run: dict) -> str:
+    return f"outcome {run['outcome']}" + (f" ({run['reason']})" if run["outcome"] != "completed" and run["reason"] else "")
+
+
 def table(report: dict) -> str:
     base, rt, ls, check, m = (report[k] for k in ("baseline", "realtime", "lockstep", "command_delay_check", "machine"))
     lost = base["ping_pong"]["lost"]
@@ -207,7 +213,7 @@ def table(report: dict) -> str:
         "baseline (no codec, no physics)",
         dist_line("sleep-only loop lateness", base["sleep_loop_lateness_s"]),
         dist_line("udp_multicast ping-pong round trip", base["ping_pong"]["round_trip_s"]) + (f"  ({lost} lost)" if lost else ""),
-        f"realtime: {rt['cycles']} cycles, outcome {rt['outcome']}",
+        f"realtime: {rt['cycles']} cycles, {outcome(rt)}",
         dist_line("SYNC lateness", rt["sync_lateness_s"]),
         dist_line("cycle busy time", rt["busy_s"]),
         f"  {'deadline misses':<36} {rt['deadline_misses']} ({rt['deadline_miss_percent']:.2f} % of cycles)",
@@ -215,7 +221,7 @@ def table(report: dict) -> str:
         dist_line("SYNC-to-command delay (emulator)", rt["command_delay_after_sync_s"]),
         f"  lockstep command delay: measured p50 {us(check['measured_p50_s'])} us, {us(check['suggested_s'])} us at the"
         f" {us(check['internal_step_s'])} us internal step; emulator.toml says {us(check['configured_s'])} us ({verdict})",
-        f"lockstep: {ls['cycles']} cycles, outcome {ls['outcome']}",
+        f"lockstep: {ls['cycles']} cycles, {outcome(ls)}",
         f"  {'real-time factor':<36} {fmt(ls['real_time_factor'], '.3f')} simulated s per wall s",
         dist_line("wall time per cycle", ls["wall_per_cycle_s"]),
         f"  {'lockstep cycle / ping-pong (p50)':<36} {fmt(ls['cycle_over_round_trip_p50'], '.2f')}",

@@ -68,14 +68,37 @@ class ControllerBus:
     def collect(self, deadline: float, clock: Callable[[], float]) -> CycleFeedback:
         """Receive until every drive and sensor has answered, or the clock passes `deadline`."""
         feedback = CycleFeedback()
-        while not self.is_complete(feedback):
+        self._receive_until(feedback, self.is_complete, deadline, clock)
+        return feedback
+
+    def collect_evaluation(self, feedback: CycleFeedback, deadline: float, clock: Callable[[], float]) -> None:
+        """After the commands went out: wait for this cycle's evaluation frames too."""
+        self._receive_until(feedback, self._has_evaluation, deadline, clock)
+
+    def _receive_until(
+        self,
+        feedback: CycleFeedback,
+        done: Callable[[CycleFeedback], bool],
+        deadline: float,
+        clock: Callable[[], float],
+    ) -> None:
+        while not done(feedback):
             remaining = deadline - clock()
             if remaining <= 0:
-                break
+                return
             frame = self.bus.recv(timeout=remaining)
             if frame is not None:
                 self.receive(frame, feedback)
-        return feedback
+
+    def _has_evaluation(self, feedback: CycleFeedback) -> bool:
+        return len(feedback.evaluation) == len(self.config.evaluation)
+
+    def drain(self) -> CycleFeedback:
+        """Everything already waiting in the receive queue, without blocking."""
+        pending = CycleFeedback()
+        while (frame := self.bus.recv(timeout=0)) is not None:
+            self.receive(frame, pending)
+        return pending
 
     def receive(self, frame: can.Message, feedback: CycleFeedback) -> None:
         decoded = self.codec.decode(frame)

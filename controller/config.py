@@ -37,7 +37,7 @@ class SignalRef:
 @dataclass(frozen=True)
 class Timing:
     period_s: float
-    feedback_timeout_s: float
+    feedback_window: float  # realtime: fraction of the period to wait for feedback
     lockstep_feedback_timeout_s: float
     stale_feedback_cycles: int
     startup_timeout_s: float
@@ -145,13 +145,20 @@ def _load_model(top: Section) -> FineStageModelParams:
 def _timing(s: Section, overrides: dict) -> Timing:
     return Timing(
         period_s=float(overrides.get("period_s") or s.positive("period_s")),
-        feedback_timeout_s=float(overrides.get("feedback_timeout_s") or s.positive("feedback_timeout_s")),
+        feedback_window=_fraction(s, "feedback_window"),
         lockstep_feedback_timeout_s=s.positive("lockstep_feedback_timeout_s"),
         stale_feedback_cycles=s.positive("stale_feedback_cycles", int),
         startup_timeout_s=s.positive("startup_timeout_s"),
         enable_timeout_cycles=s.positive("enable_timeout_cycles", int),
         analysis_loop_delay_s=s.get("analysis_loop_delay_s", float),
     )
+
+
+def _fraction(s: Section, key: str) -> float:
+    value = s.positive(key)
+    if value >= 1.0:
+        raise s.error(key, f"must be below 1 (a fraction of the period), got {value}")
+    return value
 
 
 def _actuation(s: Section, overrides: dict) -> Actuation:

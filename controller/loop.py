@@ -81,7 +81,10 @@ class CycleTiming:
     sync_lateness_s: list[float] = field(default_factory=list)  # SYNC sent - deadline (realtime)
     cycle_busy_s: list[float] = field(default_factory=list)  # commands sent - cycle start
     deadline_misses: int = 0  # commands went out after the next cycle's deadline
+    started: float = 0.0  # clock at the first closed-loop cycle
     incomplete_feedback: int = 0
+    skipped_slots: int = 0  # realtime: SYNC slots dropped because the loop ran late
+    late_frames: int = 0  # realtime: feedback that arrived after its cycle's window
     wall_s: float = 0.0
     cycles: int = 0
 
@@ -93,6 +96,7 @@ class RunResult:
     trace: Trace
     timing: CycleTiming
     emergencies: list[tuple[str, int, int]]
+    total_cycles: int
 
 
 class ControlLoop:
@@ -121,7 +125,9 @@ class ControlLoop:
         self.emergencies: list[tuple[str, int, int]] = []
         self._statuses = {role: DriveStatus.UNKNOWN for role in config.drives}
         self._controlwords = {role: 0 for role in config.drives}
-        self._k = 0  # cycles since the loop started
+        self.total_cycles = 0  # every SYNC of the run, all phases (for the bus load)
+        self.total_wall_s = 0.0
+        self._k = 0  # slots of the absolute deadline grid since the loop started
         self._t0 = 0.0
 
     # ---- phases --------------------------------------------------------------------
@@ -133,13 +139,15 @@ class ControlLoop:
             outcome, reason = self._enable()
         if outcome is None:
             outcome, reason = self._closed_loop()
+            self.timing.wall_s = self.clock() - self.timing.started
         if outcome is Outcome.FEEDBACK_LOST:
             self._disable(self.config.timing.stale_feedback_cycles, wait_s=self.period)
         elif outcome is not Outcome.NO_ANSWER:
             self._disable(self.config.timing.enable_timeout_cycles)
-        self.timing.wall_s = self.clock() - self._t0
+        self.total_cycles += self.timing.cycles
+        self.total_wall_s = self.clock() - self._t0
         log.info("run %s: %s", outcome.value, reason)
-        return RunResult(outcome, reason, self.trace, self.timing, self.emergencies)
+        return RunResult(outcome, reason, self.trace, self.timing, self.emergencies, self.total_cycles)
 
     def _connect(self) -> tuple[Outcome | None, str]:
         cycles = max(1, round(self.config.timing.startup_timeout_s / max(self.period, 0.05)))
@@ -165,6 +173,8 @@ class ControlLoop:
 
     def _closed_loop(self) -> tuple[Outcome, str]:
         self.law.reset()
+        self.total_cycles += self.timing.cycles
+        self.timing = CycleTiming(started=self.clock())  # the statistics describe the closed loop only
         n_cycles = round(self.config.scenario.duration_s / self.period)
         held: dict[str, float] = {role: 0.0 for role in self.config.drives}
         stale = 0
@@ -174,8 +184,9 @@ class ControlLoop:
             t = i * self.period
             feedback = self._cycle(lambda fb: self._closed_loop_commands(t, fb, held))
             complete = self.bus.is_complete(feedback)
+            self._record(t, feedback, held, complete)
             stale = 0 if complete else stale + 1
-            if stale > self.config.timing.stale_feedback_cycles:
+            if stale >= self.config.timing.stale_feedback_cycles:
                 return Outcome.FEEDBACK_LOST, (
                     f"no valid feedback from {', '.join(self._missing(feedback))} for {stale} cycles"
                 )
@@ -210,15 +221,15 @@ class ControlLoop:
     def _closed_loop_commands(
         self, t: float, feedback: CycleFeedback, held: dict[str, float]
     ) -> dict[str, tuple[int, float]]:
-        references = self.reference(t)
-        fresh = self.bus.is_complete(feedback)
-        if fresh:
-            held.update(self.law.update(t, references, feedback.sensors))
+        if self.bus.is_complete(feedback):
+            held.update(self.law.update(t, self.reference(t), feedback.sensors))
         # else: hold the last command (stale feedback never reaches the law)
+        return {role: (self._controlwords_enabled(), value) for role, value in held.items()}
+
+    def _record(self, t: float, feedback: CycleFeedback, held: dict[str, float], fresh: bool) -> None:
         measured = {role: feedback.sensors.get(role, NAN) for role in self.config.sensors}
         true = {role: feedback.evaluation.get(role, NAN) for role in self.config.evaluation}
-        self.trace.append(t, references, measured, true, dict(held), fresh)
-        return {role: (self._controlwords_enabled(), value) for role, value in held.items()}
+        self.trace.append(t, self.reference(t), measured, true, dict(held), fresh)
 
     @staticmethod
     def _controlwords_enabled() -> int:
@@ -231,14 +242,17 @@ class ControlLoop:
         commands_for: Callable[[CycleFeedback], dict[str, tuple[int, float]]],
         wait_s: float | None = None,
     ) -> CycleFeedback:
-        deadline = self._t0 + self._k * self.period
         if self.pacing is Pacing.REALTIME:
+            deadline = self._next_deadline()
             self._sleep_until(deadline)
+            self._discard_late_frames()
         start = self.clock()
         self.bus.send_sync()
         if self.pacing is Pacing.REALTIME:
             self.timing.sync_lateness_s.append(start - deadline)
-            collect_until = deadline + (wait_s or self.config.timing.feedback_timeout_s)
+            # from the SYNC actually sent, but never into the next slot
+            window = wait_s or self.config.timing.feedback_window * self.period
+            collect_until = min(start + window, deadline + max(window, 0.95 * self.period))
         else:
             collect_until = start + (wait_s or self.config.timing.lockstep_feedback_timeout_s)
         feedback = self.bus.collect(collect_until, self.clock)
@@ -250,14 +264,28 @@ class ControlLoop:
         for role, (controlword, _) in commands.items():
             self._controlwords[role] = controlword
         end = self.clock()
+        self.bus.collect_evaluation(feedback, collect_until, self.clock)
         self.timing.cycle_busy_s.append(end - start)
         if self.pacing is Pacing.REALTIME and end > deadline + self.period:
             self.timing.deadline_misses += 1
         self.timing.cycles += 1
         self._k += 1
-        if wait_s is not None and self.pacing is Pacing.REALTIME:
-            self._k = max(self._k, round((self.clock() - self._t0) / self.period) + 1)
         return feedback
+
+    def _next_deadline(self) -> float:
+        """The next slot on the absolute grid; slots already past are skipped, not crammed in."""
+        late_slots = int((self.clock() - self._t0) / self.period) - self._k
+        if late_slots > 0:
+            self.timing.skipped_slots += late_slots
+            self._k += late_slots
+        return self._t0 + self._k * self.period
+
+    def _discard_late_frames(self) -> None:
+        """Answers to an earlier SYNC that came after its window: decoded (the E2E sequence and
+        the statuswords stay current) but never used as this cycle's measurement."""
+        late = self.bus.drain()
+        self.timing.late_frames += len(late.sensors) + len(late.statuswords)
+        self._note_feedback(late)
 
     def _sleep_until(self, deadline: float) -> None:
         remaining = deadline - self.clock()

@@ -68,6 +68,8 @@ def _cycle_time(config: ControllerConfig, pacing: Pacing, run: RunResult) -> dic
     if pacing is Pacing.REALTIME:
         report["sync_lateness_s"] = distribution(timing.sync_lateness_s)
         report["deadline_misses"] = timing.deadline_misses
+        report["skipped_slots"] = timing.skipped_slots
+        report["late_frames"] = timing.late_frames
     return report
 
 
@@ -76,7 +78,7 @@ def _bus_load(config: ControllerConfig, run: RunResult, bus: ControllerBus) -> d
     stats = bus.codec.stats
     counts = {**stats.rx, **stats.tx}
     shape = {name: (config.db.get_message_by_name(name).length, config.db.get_message_by_name(name).is_extended_frame) for name in counts}
-    bus_time_s = run.timing.cycles * config.timing.period_s
+    bus_time_s = run.total_cycles * config.timing.period_s
     evaluation = {ref.message for ref in config.evaluation.values()}
     control_only = {name: n for name, n in counts.items() if name not in evaluation}
     if bus_time_s <= 0:

@@ -1,0 +1,243 @@
+"""Both daemons as separate OS processes on a udp_multicast bus of their own.
+
+These are the integration tests: real processes, a real python-can bus crossing them,
+the README's entry points. Assertions are on results, never on wall-clock durations.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import can
+import cantools
+import pytest
+
+from canwire.codec import BusCodec, load_dbc
+from canwire.crc8 import crc8_sae_j1850
+from daemons import ROOT, UdpBus, controller_command, env, read_json, run_pair, start_emulator, stop, wait_for_line
+
+pytestmark = pytest.mark.processes
+SHORT = ("--duration", "0.4")
+JUNK_SPACING_S = 0.004
+
+
+def metrics(results: dict, source: str = "true") -> dict:
+    return results["metrics"][source]
+
+
+def test_step_scenario_runs_over_two_processes(tmp_path):
+    run = run_pair(tmp_path, "--L-fx", "0.0", "--plot", str(tmp_path / "step.png"), "--json")
+    assert run.returncode == 0, run.stderr
+    results = run.controller
+    assert results["outcome"] == "completed"
+    x, theta = metrics(results)["x"], metrics(results)["theta_y"]
+    assert x["settling_time_s"] is not None and abs(x["final_error"]) < x["settle_band_m"]
+    assert 0 < theta["peak_rad"] < 1e-3  # the x step couples into the pitch, and the loop holds it
+    assert theta["settling_time_s"] is not None
+    assert (tmp_path / "step.png").stat().st_size > 10_000
+    # --json prints the same object the results file holds
+    assert run.stdout.strip().startswith("{") and '"outcome": "completed"' in run.stdout
+    # Every SYNC the controller sent reached the emulator, and nothing was corrupted.
+    assert run.emulator["frames"]["rx"]["SYNC"] == results["frames"]["tx"]["SYNC"]
+    assert results["frames"]["errors_total"] == 0 and run.emulator["frames"]["errors_total"] == 0
+    assert set(run.emulator["drive_states"].values()) == {"SWITCH_ON_DISABLED"}  # clean disable
+    assert results["bus_load"]["percent"] > results["bus_load"]["percent_without_evaluation_frames"] > 0
+
+
+def test_lockstep_runs_are_bit_identical(tmp_path):
+    traces = []
+    for name in ("first", "second"):
+        run = run_pair(tmp_path / name, *SHORT, "--L-fx", "0.051", "--trace", str(tmp_path / f"{name}.csv"))
+        assert run.returncode == 0, run.stderr
+        traces.append((tmp_path / f"{name}.csv").read_bytes())
+    assert len(traces[0].splitlines()) == 401  # header + 0.4 s at 1 kHz
+    assert traces[0] == traces[1]
+
+
+def test_second_dbc_variant_needs_no_code_change(tmp_path):
+    """Other IDs (extended), byte order (Motorola), factors and names: only the rig config differs."""
+    main = run_pair(tmp_path / "main", "--L-fx", "0.033")
+    variant = run_pair(tmp_path / "variant", "--L-fx", "0.033", rig="fine_stage_variant")
+    assert main.returncode == 0 and variant.returncode == 0, variant.stderr
+    variant_db = load_dbc(str(ROOT / "dbc" / "fine_stage_variant.dbc"))
+    assert all(m.is_extended_frame for m in variant_db.messages)
+    assert set(variant.controller["frames"]["tx"]) == {"StageSync", "AxisX1_Cmd", "AxisX2_Cmd", "AxisRy_Cmd"}
+    assert variant.controller["frames"]["errors_total"] == 0
+    m, v = metrics(main.controller), metrics(variant.controller)
+    # Only the quantisation of the command (2 mN vs 1 mN) and of the sensors differs.
+    assert v["x"]["overshoot_percent"] == pytest.approx(m["x"]["overshoot_percent"], abs=0.05)
+    assert v["theta_y"]["peak_rad"] == pytest.approx(m["theta_y"]["peak_rad"], rel=0.02)
+    assert v["x"]["settling_time_s"] == pytest.approx(m["x"]["settling_time_s"], abs=0.003)
+
+
+def test_a_dbc_edit_on_one_side_only_is_caught(tmp_path):
+    """The emulator on the variant DBC, the controller on the main one: nothing valid arrives."""
+    bus = UdpBus.fresh()
+    emulator = start_emulator(bus, tmp_path, "fine_stage_variant")
+    try:
+        done = subprocess.run(
+            controller_command(bus, tmp_path, "fine_stage", *SHORT), capture_output=True, text=True,
+            env=env(), cwd=ROOT, timeout=120,
+        )
+    finally:
+        stop(emulator)
+    assert done.returncode == 1
+    assert "no_answer" in done.stderr.splitlines()[-1]
+    # The emulator counted the controller's SYNCs as frames it does not know, and answered none.
+    emulator_frames = read_json(tmp_path / "emulator.json")["frames"]
+    assert emulator_frames["errors"]["unknown_id"] > 0 and emulator_frames["rx_total"] == 0
+
+
+def test_sigterm_stops_the_controller_cleanly(tmp_path):
+    bus = UdpBus.fresh()
+    emulator = start_emulator(bus, tmp_path)
+    log = tmp_path / "controller.log"
+    try:
+        controller = subprocess.Popen(
+            controller_command(bus, tmp_path, "fine_stage", "--duration", "600"),
+            stderr=open(log, "w"), env=env(), cwd=ROOT,
+        )
+        wait_for_line(log, "all drives operation enabled")
+        assert stop(controller, signal.SIGTERM) == 0
+    finally:
+        stop(emulator)
+    results = read_json(tmp_path / "controller.json")
+    assert results["outcome"] == "stopped"
+    assert read_json(tmp_path / "emulator.json")["drive_states"] == {
+        "vcm_x1": "SWITCH_ON_DISABLED", "vcm_x2": "SWITCH_ON_DISABLED", "theta_y": "SWITCH_ON_DISABLED",
+    }
+
+
+def test_killed_emulator_is_detected_and_the_controller_stops(tmp_path):
+    bus = UdpBus.fresh()
+    emulator = start_emulator(bus, tmp_path)
+    log = tmp_path / "controller.log"
+    controller = subprocess.Popen(
+        controller_command(bus, tmp_path, "fine_stage", "--duration", "600", "--pacing", "realtime", "--period", "0.002"),
+        stderr=open(log, "w"), env=env(), cwd=ROOT,
+    )
+    try:
+        wait_for_line(log, "all drives operation enabled")
+        emulator.kill()
+        assert controller.wait(timeout=60) == 1
+    finally:
+        stop(controller)
+        stop(emulator)
+    last_line = log.read_text().strip().splitlines()[-1]
+    assert "feedback_lost" in last_line and "x_m" in last_line
+    assert read_json(tmp_path / "controller.json")["outcome"] == "feedback_lost"
+
+
+def test_bad_frames_from_a_third_node_change_nothing(tmp_path):
+    """Junk on the bus during a lockstep run: counted by both daemons, trace bit-identical."""
+    clean = run_pair(tmp_path / "clean", *SHORT, "--trace", str(tmp_path / "clean.csv"))
+    assert clean.returncode == 0, clean.stderr
+
+    bus = UdpBus.fresh()
+    (tmp_path / "dirty").mkdir()
+    emulator = start_emulator(bus, tmp_path / "dirty")
+    controller = subprocess.Popen(
+        controller_command(bus, tmp_path / "dirty", "fine_stage", *SHORT, "--trace", str(tmp_path / "dirty.csv")),
+        stderr=open(tmp_path / "dirty" / "controller.log", "w"), env=env(), cwd=ROOT,
+    )
+    injector = bus.open()
+    try:
+        _inject_junk(injector, controller)
+        assert controller.wait(timeout=120) == 0
+    finally:
+        injector.shutdown()
+        stop(controller)
+        stop(emulator)
+    assert (tmp_path / "dirty.csv").read_bytes() == (tmp_path / "clean.csv").read_bytes()
+    emulator_errors = read_json(tmp_path / "dirty" / "emulator.json")["frames"]["errors"]
+    controller_errors = read_json(tmp_path / "dirty" / "controller.json")["frames"]["errors"]
+    for kind in ("unknown_id", "wrong_length", "bad_crc", "out_of_range"):
+        assert emulator_errors.get(kind, 0) > 0, kind
+    assert emulator_errors.get("repeated_counter", 0) + emulator_errors.get("stale_counter", 0) > 0
+    assert controller_errors.get("bad_crc", 0) > 0 and controller_errors.get("wrong_length", 0) > 0
+
+
+def _inject_junk(bus: can.BusABC, controller: subprocess.Popen) -> None:
+    """While the controller runs, one bad frame of a rotating kind every few ms.
+
+    Genuine commands come about every millisecond, so no two junk frames land between two
+    genuine ones on one ID (three counter rejects in a row would rightly resync the receiver).
+    """
+    db = load_dbc(str(ROOT / "dbc" / "fine_stage.dbc"))
+    command = db.get_message_by_name("VCM1_Command")
+    sensor = db.get_message_by_name("XSENS_Position")
+    forger = BusCodec(db, [], ["VCM1_Command", "XSENS_Position"], "AliveCounter", "CRC")
+    last_genuine: can.Message | None = None
+    kinds = ["unknown", "short", "bad_crc", "replay", "range", "sensor_crc", "sensor_short"]
+    k = 0
+    next_junk = time.monotonic()
+    while controller.poll() is None:
+        frame = bus.recv(timeout=0.001)
+        if frame is not None and frame.arbitration_id == command.frame_id and not frame.is_extended_id:
+            last_genuine = frame
+        if time.monotonic() < next_junk:
+            continue
+        next_junk += JUNK_SPACING_S
+        kind = kinds[k % len(kinds)]
+        k += 1
+        good = forger.encode("VCM1_Command", {"Controlword": 0x0F, "ForceSetpoint": 1.0})
+        if kind == "unknown":
+            junk = can.Message(arbitration_id=0x123, is_extended_id=False, data=bytes(6))
+        elif kind == "short":
+            junk = can.Message(arbitration_id=command.frame_id, is_extended_id=False, data=bytes(good.data)[:3])
+        elif kind == "bad_crc":
+            junk = can.Message(arbitration_id=command.frame_id, is_extended_id=False,
+                               data=bytes(good.data[:5]) + bytes([good.data[5] ^ 0x5A]))
+        elif kind == "replay" and last_genuine is not None:
+            junk = last_genuine  # its counter is the current one or behind: repeated or stale
+        elif kind == "range":
+            data = command.encode({"Controlword": 0x0F, "ForceSetpoint": 31000, "AliveCounter": 0, "CRC": 0},
+                                  scaling=False, strict=False)
+            junk = _with_crc(command, data)
+        elif kind == "sensor_crc":
+            good = forger.encode("XSENS_Position", {"Position": 0.0})
+            junk = can.Message(arbitration_id=sensor.frame_id, is_extended_id=False,
+                               data=bytes(good.data[:5]) + bytes([good.data[5] ^ 0x01]))
+        elif kind == "sensor_short":
+            junk = can.Message(arbitration_id=sensor.frame_id, is_extended_id=False, data=bytes(2))
+        else:
+            continue
+        bus.send(junk)
+
+
+def _with_crc(message: cantools.database.can.Message, data: bytes) -> can.Message:
+    crc_only = message.encode({**{s.name: 0 for s in message.signals}, "CRC": crc8_sae_j1850(data)},
+                              scaling=False, strict=False)
+    return can.Message(arbitration_id=message.frame_id, is_extended_id=False,
+                       data=bytes(a | b for a, b in zip(data, crc_only)))
+
+
+@pytest.mark.parametrize("daemon", ["emulator", "controller"])
+def test_bad_config_fails_at_start_with_one_line(tmp_path, daemon):
+    broken = tmp_path / "broken.toml"
+    source = (ROOT / "rigs" / "fine_stage" / f"{daemon}.toml").read_text()
+    broken.write_text(source.replace('dbc = "../../dbc/fine_stage.dbc"', f'dbc = "{ROOT}/dbc/fine_stage.dbc"')
+                      .replace('plant = "plant.toml"', f'plant = "{ROOT}/rigs/fine_stage/plant.toml"')
+                      .replace('message = "SYNC"', 'message = "NO_SUCH_SYNC"'))
+    done = subprocess.run([*_daemon(daemon), "--config", str(broken)], capture_output=True, text=True,
+                          env=env(), cwd=tmp_path, timeout=60)
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"canrig-{daemon}: error:") and "NO_SUCH_SYNC" in lines[0]
+
+
+@pytest.mark.parametrize("daemon", ["emulator", "controller"])
+def test_missing_bus_fails_at_start_with_one_line(tmp_path, daemon):
+    config = ROOT / "rigs" / "fine_stage" / f"{daemon}.toml"
+    done = subprocess.run([*_daemon(daemon), "--config", str(config), "--interface", "socketcan",
+                           "--channel", "canrig_none0"], capture_output=True, text=True, env=env(), timeout=60)
+    assert done.returncode == 3
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "cannot open CAN bus socketcan:canrig_none0" in lines[0]
+
+
+def _daemon(name: str) -> list[str]:
+    return [sys.executable, "-m", name]
