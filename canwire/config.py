@@ -54,11 +54,19 @@ class Section:
             raise self._fail(key, "missing table")
         return Section(value, f"{self.where}{key}.", self.path)
 
-    def sections(self, key: str) -> list["Section"]:
-        value = self.values.get(key)
-        if not isinstance(value, list) or not value:
-            raise self._fail(key, "missing array of tables")
-        return [Section(v, f"{self.where}{key}[{i}].", self.path) for i, v in enumerate(value)]
+    def named_sections(self, key: str, required: bool = True) -> dict[str, "Section"]:
+        """The sub-tables of table `key` by name, e.g. [drives.vcm_x1] -> {"vcm_x1": ...}."""
+        if key not in self.values and not required:
+            return {}
+        table = self.section(key)
+        named = {}
+        for name, value in table.values.items():
+            if not isinstance(value, Mapping):
+                raise table.error(name, "expected a table")
+            named[name] = Section(value, f"{table.where}{name}.", self.path)
+        if required and not named:
+            raise self._fail(key, "needs at least one entry")
+        return named
 
     def path_to(self, key: str) -> Path:
         """A file named relative to the config file, which must exist."""
@@ -71,12 +79,48 @@ class Section:
         return self._fail(key, problem)
 
 
+# Top-level keys that name files: resolved against the file that sets them, so that a
+# config extending another keeps its base's paths.
+PATH_KEYS = ("dbc", "plant")
+
+
 def load_toml(path: str | Path) -> Section:
+    """A config file; `extends = "other.toml"` starts from that file and overrides it key by key."""
     path = Path(path).resolve()
+    return Section(_load_with_base(path, ()), "", path)
+
+
+def _load_with_base(path: Path, seen: tuple[Path, ...]) -> dict[str, Any]:
+    if path in seen:
+        raise ConfigError(f"{path}: extends itself through {' -> '.join(str(p) for p in seen)}")
+    values = _read(path)
+    for key in PATH_KEYS:
+        if isinstance(values.get(key), str):
+            values[key] = str(path.parent / values[key])
+    base_name = values.pop("extends", None)
+    if base_name is None:
+        return values
+    if not isinstance(base_name, str):
+        raise ConfigError(f"{path}: extends: expected a file name, got {base_name!r}")
+    return _merge(_load_with_base((path.parent / base_name).resolve(), (*seen, path)), values)
+
+
+def _read(path: Path) -> dict[str, Any]:
     try:
         with open(path, "rb") as f:
-            return Section(tomllib.load(f), "", path)
+            return tomllib.load(f)
     except FileNotFoundError:
         raise ConfigError(f"config file not found: {path}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+
+
+def _merge(base: dict[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
+    """Tables merge recursively; any other value in `override` replaces the base's."""
+    merged = dict(base)
+    for key, value in override.items():
+        if isinstance(value, Mapping) and isinstance(merged.get(key), Mapping):
+            merged[key] = _merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged

@@ -9,6 +9,7 @@ import cantools
 
 from canwire.codec import load_dbc, message_by_name, require_signal
 from canwire.config import ConfigError, Section, load_toml
+from controller.laws.pid import DEFAULT_POLE_PATTERNS
 from controller.models.fine_stage import FineStageModelParams
 
 ACTUATOR_ROLES = ("f_x1", "f_x2", "tau_y")
@@ -58,6 +59,8 @@ class Actuation:
 class LoopConfig:
     bandwidth_hz: float
     limit: float
+    damping: float  # of the dominant closed-loop pole pair at 2 pi bandwidth_hz
+    real_pole_ratio: float  # the double real pole sits at this multiple of 2 pi bandwidth_hz
 
 
 @dataclass(frozen=True)
@@ -115,8 +118,8 @@ def load_controller_config(path: str | Path, **overrides: float | str) -> Contro
         bitrate=top.section("bus").positive("bitrate", int),
         sync_message=top.section("sync").get("message", str),
         actuation=_actuation(top.section("actuation"), overrides),
-        loop_x=_loop(top.section("loops").section("x")),
-        loop_theta=_loop(top.section("loops").section("theta_y")),
+        loop_x=_loop(top.section("loops").section("x"), "x"),
+        loop_theta=_loop(top.section("loops").section("theta_y"), "theta"),
         drives={role: _drive(role, top.section("drives").section(role)) for role in ACTUATOR_ROLES},
         sensors={role: _signal(top.section("sensors").section(role)) for role in SENSOR_ROLES},
         evaluation=_evaluation(top),
@@ -171,8 +174,14 @@ def _actuation(s: Section, overrides: dict) -> Actuation:
     )
 
 
-def _loop(s: Section) -> LoopConfig:
-    return LoopConfig(bandwidth_hz=s.positive("bandwidth_hz"), limit=s.positive("limit"))
+def _loop(s: Section, name: str) -> LoopConfig:
+    damping, ratio = DEFAULT_POLE_PATTERNS[name]
+    return LoopConfig(
+        bandwidth_hz=s.positive("bandwidth_hz"),
+        limit=s.positive("limit"),
+        damping=s.positive("damping", float, damping),
+        real_pole_ratio=s.positive("real_pole_ratio", float, ratio),
+    )
 
 
 def _drive(role: str, s: Section) -> DriveRole:

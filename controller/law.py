@@ -9,9 +9,9 @@ go out; the loop owns the bus.
 from __future__ import annotations
 
 from controller.analysis.margins import analyse_fine_stage
-from controller.config import ControllerConfig, StepScenario
+from controller.config import ControllerConfig, LoopConfig, StepScenario
 from controller.laws.decoupling import Decoupler, thrust_ratio
-from controller.laws.pid import DiscretePid, PidGains, default_pole_set, design_pid_by_pole_placement
+from controller.laws.pid import DiscretePid, PidGains, bandwidth_poles, design_pid_by_pole_placement
 from controller.models.fine_stage import nominal_theta_plant, nominal_x_plant
 
 
@@ -36,8 +36,8 @@ def design_gains(config: ControllerConfig) -> tuple[PidGains, PidGains]:
     """Pole placement on the nominal plants (26), (27) for the configured bandwidths."""
     _, den_x = nominal_x_plant(config.model)
     _, den_theta = nominal_theta_plant(config.model)
-    gains_x = design_pid_by_pole_placement(den_x, default_pole_set(config.loop_x.bandwidth_hz, "x"))
-    gains_theta = design_pid_by_pole_placement(den_theta, default_pole_set(config.loop_theta.bandwidth_hz, "theta"))
+    gains_x = design_pid_by_pole_placement(den_x, loop_poles(config.loop_x))
+    gains_theta = design_pid_by_pole_placement(den_theta, loop_poles(config.loop_theta))
     return gains_x, gains_theta
 
 
@@ -69,8 +69,8 @@ def build_fine_stage_law(config: ControllerConfig) -> tuple[FineStageLaw, dict]:
         k21=decoupler.k21,
     )
     design = {
-        "poles_x": _poles(config.loop_x.bandwidth_hz, "x"),
-        "poles_theta_y": _poles(config.loop_theta.bandwidth_hz, "theta"),
+        "poles_x": [[p.real, p.imag] for p in loop_poles(config.loop_x)],
+        "poles_theta_y": [[p.real, p.imag] for p in loop_poles(config.loop_theta)],
         "gains_x": vars(gains_x),
         "gains_theta_y": vars(gains_theta),
         "thrust_ratio_a": decoupler.a,
@@ -80,8 +80,9 @@ def build_fine_stage_law(config: ControllerConfig) -> tuple[FineStageLaw, dict]:
     return law, design
 
 
-def _poles(bandwidth_hz: float, loop: str) -> list[list[float]]:
-    return [[p.real, p.imag] for p in default_pole_set(bandwidth_hz, loop)]
+def loop_poles(loop: LoopConfig) -> tuple[complex, ...]:
+    """A dominant pair at the loop's bandwidth and a double real pole (see controller/laws/pid.py)."""
+    return bandwidth_poles(loop.bandwidth_hz, loop.damping, loop.real_pole_ratio)
 
 
 def step_reference(scenario: StepScenario):

@@ -17,6 +17,7 @@ from typing import Callable, Protocol
 from controller.bus_io import ControllerBus, CycleFeedback
 from controller.config import ControllerConfig
 from controller.drive_master import (
+    CW_DISABLE_VOLTAGE,
     DriveStatus,
     controlword_towards_disabled,
     controlword_towards_enabled,
@@ -137,17 +138,22 @@ class ControlLoop:
         outcome, reason = self._connect()
         if outcome is None:
             outcome, reason = self._enable()
+        closed_loop_timing = CycleTiming()
         if outcome is None:
             outcome, reason = self._closed_loop()
             self.timing.wall_s = self.clock() - self.timing.started
+            closed_loop_timing = self.timing
+            self.total_cycles += self.timing.cycles
+            self.timing = CycleTiming()
         if outcome is Outcome.FEEDBACK_LOST:
-            self._disable(self.config.timing.stale_feedback_cycles, wait_s=self.period)
+            # The drives' states are unknown: remove voltage at once rather than step down.
+            self._disable(self.config.timing.stale_feedback_cycles, wait_s=self.period, blind=True)
         elif outcome is not Outcome.NO_ANSWER:
             self._disable(self.config.timing.enable_timeout_cycles)
         self.total_cycles += self.timing.cycles
         self.total_wall_s = self.clock() - self._t0
         log.info("run %s: %s", outcome.value, reason)
-        return RunResult(outcome, reason, self.trace, self.timing, self.emergencies, self.total_cycles)
+        return RunResult(outcome, reason, self.trace, closed_loop_timing, self.emergencies, self.total_cycles)
 
     def _connect(self) -> tuple[Outcome | None, str]:
         cycles = max(1, round(self.config.timing.startup_timeout_s / max(self.period, 0.05)))
@@ -195,10 +201,11 @@ class ControlLoop:
                 return Outcome.DRIVE_FAULT, f"drive fault on {', '.join(faulted)}"
         return Outcome.COMPLETED, f"{n_cycles} closed-loop cycles"
 
-    def _disable(self, max_cycles: int, wait_s: float | None = None) -> None:
+    def _disable(self, max_cycles: int, wait_s: float | None = None, blind: bool = False) -> None:
         """Zero setpoints and walk the drives to disabled; bounded, as the drives may be gone."""
+        commands = self._disable_voltage_commands if blind else self._disable_commands
         for _ in range(max_cycles):
-            self._cycle(self._disable_commands, wait_s)
+            self._cycle(commands, wait_s)
             if all(is_disabled(s) for s in self._statuses.values()):
                 log.info("all drives disabled")
                 return
@@ -217,6 +224,9 @@ class ControlLoop:
 
     def _disable_commands(self, _feedback: CycleFeedback) -> dict[str, tuple[int, float]]:
         return {role: (controlword_towards_disabled(status), 0.0) for role, status in self._statuses.items()}
+
+    def _disable_voltage_commands(self, _feedback: CycleFeedback) -> dict[str, tuple[int, float]]:
+        return {role: (CW_DISABLE_VOLTAGE, 0.0) for role in self._statuses}
 
     def _closed_loop_commands(
         self, t: float, feedback: CycleFeedback, held: dict[str, float]

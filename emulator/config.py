@@ -104,9 +104,9 @@ def load_emulator_config(path: str | Path, period_s: float | None = None) -> Emu
         nmt_state_signal=conventions.get("nmt_state_signal", str),
         emcy_code_signal=conventions.get("emcy_code_signal", str),
         emcy_register_signal=conventions.get("emcy_register_signal", str),
-        drives=tuple(_drive(s) for s in top.sections("drives")),
-        sensors=tuple(_sensor(s) for s in top.sections("sensors")),
-        truth=tuple(_truth(s) for s in (top.sections("truth") if "truth" in top.values else ())),
+        drives=tuple(_drive(name, s) for name, s in top.named_sections("drives").items()),
+        sensors=tuple(_sensor(name, s) for name, s in top.named_sections("sensors").items()),
+        truth=tuple(_truth(name, s) for name, s in top.named_sections("truth", required=False).items()),
     )
     _check_against_dbc(config, top)
     return config
@@ -128,10 +128,10 @@ def _load_plant(top: Section) -> FineStagePhysicsParams:
         raise ConfigError(f"{plant_file.path}: {exc}") from None
 
 
-def _drive(s: Section) -> DriveConfig:
+def _drive(name: str, s: Section) -> DriveConfig:
     command, feedback = s.section("command"), s.section("feedback")
     return DriveConfig(
-        name=s.get("name", str),
+        name=name,
         plant_input=s.choice("plant_input", PLANT_INPUTS),
         limit=s.positive("limit"),
         watchdog_cycles=s.positive("watchdog_cycles", int),
@@ -146,9 +146,9 @@ def _drive(s: Section) -> DriveConfig:
     )
 
 
-def _sensor(s: Section) -> SensorConfig:
+def _sensor(name: str, s: Section) -> SensorConfig:
     return SensorConfig(
-        name=s.get("name", str),
+        name=name,
         quantity=s.choice("quantity", QUANTITIES),
         message=s.get("message", str),
         signal=s.get("signal", str),
@@ -156,10 +156,10 @@ def _sensor(s: Section) -> SensorConfig:
     )
 
 
-def _truth(s: Section) -> TruthConfig:
-    return TruthConfig(
-        quantity=s.choice("quantity", QUANTITIES), message=s.get("message", str), signal=s.get("signal", str)
-    )
+def _truth(quantity: str, s: Section) -> TruthConfig:
+    if quantity not in QUANTITIES:
+        raise s.error("", f"truth.{quantity}: quantity must be one of {', '.join(QUANTITIES)}")
+    return TruthConfig(quantity=quantity, message=s.get("message", str), signal=s.get("signal", str))
 
 
 def _check_against_dbc(config: EmulatorConfig, top: Section) -> None:

@@ -30,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--L-fx", dest="L_fx", type=float, nargs="+", default=list(PAPER_L_FX))
     parser.add_argument("--decoupling", choices=("thrust_distribution", "precompensator"))
     parser.add_argument("--period", type=float, help="control period in s")
+    parser.add_argument("--command-delay", type=float, help="lockstep: emulator's command delay after SYNC, s")
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
     parser.add_argument("--controller-config", default=str(RIG_DIR / "controller.toml"))
     parser.add_argument("-i", "--interface", default="udp_multicast")
@@ -47,6 +48,8 @@ def run_one(args: argparse.Namespace, L_fx: float, out: Path) -> dict:
     common = ["--pacing", args.pacing] + (["--period", str(args.period)] if args.period else [])
     emulator_cmd = [sys.executable, "-m", "emulator", "--config", args.emulator_config, *bus, *common,
                     "--results", str(out / f"emulator_{tag}.json")]
+    if args.command_delay is not None:
+        emulator_cmd += ["--command-delay", str(args.command_delay)]
     controller_cmd = [sys.executable, "-m", "controller", "--config", args.controller_config, *bus, *common,
                       "--L-fx", str(L_fx), "--results", str(out / f"step_{tag}.json"),
                       "--plot", str(out / f"step_{tag}.png"), "--json"]

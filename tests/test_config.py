@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from canwire.config import ConfigError
+from canwire.config import ConfigError, load_toml
 from controller.config import load_controller_config
 from emulator.config import load_emulator_config
 
@@ -69,7 +69,7 @@ CASES = [
     # missing keys
     ("emulator", "emulator.toml", r"^substeps_per_period = .*$", "", ["timing.substeps_per_period", "missing"]),
     ("emulator", "emulator.toml", r"^heartbeat_period_s = .*$", "", ["timing.heartbeat_period_s", "missing"]),
-    ("emulator", "emulator.toml", r"^watchdog_cycles = .*$", "", ["drives[0].watchdog_cycles", "missing"]),
+    ("emulator", "emulator.toml", r"^watchdog_cycles = .*$", "", ["drives.vcm_x1.watchdog_cycles", "missing"]),
     ("emulator", "emulator.toml", r"^L_fx2 = .*$", "", ["geometry.L_fx2", "missing"]),
     ("emulator", "emulator.toml", r"^crc_signal = .*$", "", ["e2e.crc_signal", "missing"]),
     ("controller", "controller.toml", r"^bitrate = .*$", "", ["bus.bitrate", "missing"]),
@@ -79,7 +79,7 @@ CASES = [
     # wrong types
     ("emulator", "emulator.toml", r"^substeps_per_period = .*$", 'substeps_per_period = "10"', ["timing.substeps_per_period", "expected int"]),
     ("emulator", "emulator.toml", r"^L_fx1 = .*$", 'L_fx1 = "0.078"', ["geometry.L_fx1", "expected float"]),
-    ("emulator", "emulator.toml", r"^limit = .*$", "limit = true", ["drives[0].limit", "expected float"]),
+    ("emulator", "emulator.toml", r"^limit = .*$", "limit = true", ["drives.vcm_x1.limit", "expected float"]),
     ("emulator", "emulator.toml", r"^period_s = .*$", "period_s = [0.001]", ["timing.period_s", "expected float"]),
     ("controller", "controller.toml", r"^stale_feedback_cycles = .*$", "stale_feedback_cycles = 5.0", ["timing.stale_feedback_cycles", "expected int"]),
     ("controller", "controller.toml", r"^decoupling = .*$", "decoupling = 1", ["actuation.decoupling", "expected str"]),
@@ -196,3 +196,37 @@ def test_shipped_plant_and_model_carry_the_same_numbers() -> None:
     for key, value in plant.items():
         assert getattr(emulator.plant, key) == value, key
         assert getattr(controller.model, key) == value, key
+
+
+# ---- extends: a DBC variant restates only its mapping -------------------------------
+
+
+def test_variant_configs_inherit_everything_but_the_mapping():
+    rigs = ROOT / "rigs"
+    base_e = load_emulator_config(rigs / "fine_stage" / "emulator.toml")
+    variant_e = load_emulator_config(rigs / "fine_stage_variant" / "emulator.toml")
+    assert variant_e.plant == base_e.plant and variant_e.actuator_heights == base_e.actuator_heights
+    assert [d.limit for d in variant_e.drives] == [d.limit for d in base_e.drives]
+    assert variant_e.drives[0].command_message == "AxisX1_Cmd" != base_e.drives[0].command_message
+    base_c = load_controller_config(rigs / "fine_stage" / "controller.toml")
+    variant_c = load_controller_config(rigs / "fine_stage_variant" / "controller.toml")
+    assert variant_c.timing == base_c.timing and variant_c.scenario == base_c.scenario
+    assert variant_c.sync_message == "StageSync" and base_c.sync_message == "SYNC"
+
+
+def test_extends_merges_tables_and_resolves_paths_where_they_are_written(tmp_path):
+    (tmp_path / "base").mkdir()
+    (tmp_path / "base" / "a.toml").write_text('dbc = "x.dbc"\n[timing]\nperiod_s = 0.001\nsubsteps = 10\n')
+    (tmp_path / "b.toml").write_text('extends = "base/a.toml"\n[timing]\nperiod_s = 0.002\n')
+    merged = load_toml(tmp_path / "b.toml").values
+    assert merged["timing"] == {"period_s": 0.002, "substeps": 10}
+    assert merged["dbc"] == str(tmp_path / "base" / "x.dbc")
+    assert "extends" not in merged
+
+
+def test_extends_cycle_is_one_line_error(tmp_path):
+    (tmp_path / "a.toml").write_text('extends = "b.toml"\n')
+    (tmp_path / "b.toml").write_text('extends = "a.toml"\n')
+    with pytest.raises(ConfigError) as error:
+        load_toml(tmp_path / "a.toml")
+    assert "extends itself" in str(error.value) and "\n" not in str(error.value)

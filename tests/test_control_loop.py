@@ -292,8 +292,8 @@ def test_stale_feedback_holds_the_last_command_then_feedback_lost(make_rig, cont
         assert all(math.isnan(values[i]) for values in trace.measured.values())
 
     # On the bus: the held command went out `hold` more times, then only zero setpoints with
-    # a disabling controlword. The master never saw the drives leave OPERATION_ENABLED, so
-    # its disabling word is "disable operation" (0x07), sent until its bounded wait ends.
+    # a disabling controlword. The master cannot see the drives' states any more, so it
+    # removes voltage at once (0x00) rather than stepping down, until its bounded wait ends.
     sent = rig.commands()
     for role, frames in sent.items():
         scale = config.db.get_message_by_name(config.drives[role].command_message).get_signal_by_name(
@@ -306,7 +306,7 @@ def test_stale_feedback_holds_the_last_command_then_feedback_lost(make_rig, cont
         assert held[0][1] == pytest.approx(last_fresh[role], abs=scale)
         tail = frames[first_disable:]
         assert tail and all(_disabling(cw) and sp == 0.0 for cw, sp in tail), (role, tail)
-        assert frames[-1] == (controlword_towards_disabled(DriveStatus.OPERATION_ENABLED), 0.0) == (CW_SWITCH_ON, 0.0)
+        assert frames[-1] == (CW_DISABLE_VOLTAGE, 0.0)
 
 
 # ---- a drive fault mid-run ----------------------------------------------------------------------
