@@ -35,6 +35,11 @@ from launcher.step import _env as child_env  # noqa: E402
 
 RIG_DIR = ROOT / "rigs" / "fine_stage"
 EMULATOR_CONFIG, CONTROLLER_CONFIG = RIG_DIR / "emulator.toml", RIG_DIR / "controller.toml"
+# Realtime timing runs tolerate stale feedback, so a loop that cannot keep up is still measured.
+TIMING_CONFIGS = {
+    "realtime": (ROOT / "benchmarks" / "timing_emulator.toml", ROOT / "benchmarks" / "timing_controller.toml"),
+    "lockstep": (EMULATOR_CONFIG, CONTROLLER_CONFIG),
+}
 PING_ID, PONG_ID = 0x7A0, 0x7A1
 STOP_TIMEOUT_S = 10.0  # SIGTERM, then kill after this long
 PING_TIMEOUT_S = 1.0
@@ -143,8 +148,9 @@ def run_pair(pacing: str, period: float, duration: float, workdir: Path) -> tupl
               "--period", str(period), "--log-level", "WARNING"]
     emulator_json, emulator_log, controller_log = (workdir / f"{name}_{pacing}.{ext}" for name, ext in
                                                    (("emulator", "json"), ("emulator", "log"), ("controller", "log")))
-    emulator_cmd = [sys.executable, "-m", "emulator", "--config", str(EMULATOR_CONFIG), *common, "--results", str(emulator_json)]
-    controller_cmd = [sys.executable, "-m", "controller", "--config", str(CONTROLLER_CONFIG), *common,
+    emulator_config, controller_config = TIMING_CONFIGS[pacing]
+    emulator_cmd = [sys.executable, "-m", "emulator", "--config", str(emulator_config), *common, "--results", str(emulator_json)]
+    controller_cmd = [sys.executable, "-m", "controller", "--config", str(controller_config), *common,
                       "--duration", str(duration), "--json"]
     with open(emulator_log, "w") as elog, open(controller_log, "w") as clog:
         with child(emulator_cmd, stderr=elog) as emulator:

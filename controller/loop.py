@@ -268,6 +268,7 @@ class ControlLoop:
         feedback = self.bus.collect(collect_until, self.clock)
         if not self.bus.is_complete(feedback):
             self.timing.incomplete_feedback += 1
+            log.debug("slot %d: no answer in time from %s", self._k, ", ".join(self._missing(feedback)))
         self._note_feedback(feedback)
         commands = commands_for(feedback)
         self.bus.send_commands(commands)

@@ -48,8 +48,10 @@ def start_emulator(bus: UdpBus, tmp: Path, rig: str = "fine_stage", *extra: str)
     return subprocess.Popen(command, stderr=open(tmp / "emulator.log", "w"), env=env(), cwd=ROOT)
 
 
-def controller_command(bus: UdpBus, tmp: Path, rig: str = "fine_stage", *extra: str) -> list[str]:
-    return [sys.executable, "-m", "controller", "--config", str(RIGS / rig / "controller.toml"), *bus.args(),
+def controller_command(bus: UdpBus, tmp: Path, rig: str | Path = "fine_stage", *extra: str) -> list[str]:
+    """`rig` names a rig under rigs/, or is the path of a controller config."""
+    config = rig if isinstance(rig, Path) else RIGS / rig / "controller.toml"
+    return [sys.executable, "-m", "controller", "--config", str(config), *bus.args(),
             "--results", str(tmp / "controller.json"), *extra]
 
 
@@ -73,13 +75,13 @@ class Run:
 
 
 def run_pair(tmp: Path, *controller_args: str, rig: str = "fine_stage", emulator_args: tuple[str, ...] = (),
-             bus: UdpBus | None = None) -> Run:
+             bus: UdpBus | None = None, controller_config: Path | None = None) -> Run:
     """Emulator in the background, controller to completion, emulator stopped with SIGTERM."""
     bus = bus or UdpBus.fresh()
     tmp.mkdir(parents=True, exist_ok=True)
     emulator = start_emulator(bus, tmp, rig, *emulator_args)
     try:
-        done = subprocess.run(controller_command(bus, tmp, rig, *controller_args), capture_output=True,
+        done = subprocess.run(controller_command(bus, tmp, controller_config or rig, *controller_args), capture_output=True,
                               text=True, env=env(), cwd=ROOT, timeout=300)
     finally:
         stop(emulator)

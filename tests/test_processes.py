@@ -12,6 +12,7 @@ import sys
 import time
 
 import can
+import numpy as np
 import cantools
 import pytest
 
@@ -241,3 +242,53 @@ def test_missing_bus_fails_at_start_with_one_line(tmp_path, daemon):
 
 def _daemon(name: str) -> list[str]:
     return [sys.executable, "-m", name]
+
+
+REALTIME_PERIOD_S = 0.004  # 250 Hz: what this 2-core machine holds over udp_multicast (README "Timing")
+MAX_INCOMPLETE_FRACTION = 0.03  # beyond this the realtime run is no longer the plant under the law
+
+
+def test_realtime_and_lockstep_agree_when_their_delays_agree(tmp_path):
+    """Realtime first; then lockstep with the SYNC-to-command delay the realtime run showed.
+
+    Tolerances: realtime jitters (the delay's p99 is several times its median here), so the
+    trajectories are compared, not bit for bit: x within 2 % of the step (RMS), theta_y within
+    25 % of its peak (RMS). Measured on this machine under load: 0.5 % and 7 %. The step comes
+    late (0.1 s), after the first cycles in which a cold process may answer late.
+
+    What this does not show: at 250 Hz the delay's own effect (x 0.75 um, theta 1.6 urad RMS
+    between 0 and 1.6 ms) is below this jitter, so the test catches a broken realtime path
+    (a lost cycle, a lagging sample, instability), not a wrong delay. README "Timing".
+    """
+    config = tmp_path / "controller.toml"
+    config.write_text(f'extends = "{ROOT / "rigs" / "fine_stage" / "controller.toml"}"\n'
+                      "[scenario]\nstep_at_s = 0.1\nduration_s = 1.0\n")
+    common = ("--period", str(REALTIME_PERIOD_S), "--L-fx", "0.0")
+    realtime = run_pair(tmp_path / "rt", *common, "--pacing", "realtime", "--trace", str(tmp_path / "rt.csv"),
+                        emulator_args=("--pacing", "realtime", "--period", str(REALTIME_PERIOD_S)),
+                        controller_config=config)
+    assert realtime.returncode == 0, realtime.stderr
+    cycle_time = realtime.controller["cycle_time"]
+    incomplete = cycle_time["incomplete_feedback_cycles"] / cycle_time["cycles"]
+    if incomplete > MAX_INCOMPLETE_FRACTION:
+        pytest.skip(f"machine too loaded to hold {1 / REALTIME_PERIOD_S:.0f} Hz realtime: {incomplete:.0%} of cycles incomplete")
+    delay = realtime.emulator["command_delay_after_sync_s"]["p50"]
+    lockstep = run_pair(tmp_path / "ls", *common, "--trace", str(tmp_path / "ls.csv"),
+                        emulator_args=("--period", str(REALTIME_PERIOD_S), "--command-delay", str(delay)),
+                        controller_config=config)
+    assert lockstep.returncode == 0, lockstep.stderr
+    rt, ls = _trace(tmp_path / "rt.csv"), _trace(tmp_path / "ls.csv")
+    step = lockstep.controller["metrics"]["true"]
+    assert _rms_difference(rt["true_x_m"], ls["true_x_m"]) < 0.02 * 100e-6
+    assert _rms_difference(rt["true_theta_y"], ls["true_theta_y"]) < 0.25 * step["theta_y"]["peak_rad"]
+
+
+def _trace(path) -> dict[str, np.ndarray]:
+    table = np.genfromtxt(path, delimiter=",", names=True)
+    return {name: table[name] for name in table.dtype.names}
+
+
+def _rms_difference(a: np.ndarray, b: np.ndarray) -> float:
+    both = np.isfinite(a) & np.isfinite(b)
+    assert both.sum() > 0.9 * len(a)
+    return float(np.sqrt(np.mean((a[both] - b[both]) ** 2)))
