@@ -363,9 +363,11 @@ def test_command_watchdog_fault_stops_the_run_naming_every_drive(
     assert run.reason == "drive fault on f_x1, f_x2, tau_y"
     assert sorted(run.emergencies) == sorted((role, 0x8250, 0x11) for role in controller_config.drives)
     # The last command that arrived answered SYNC drop_from - 1; the drives tolerate
-    # watchdog_cycles silent SYNCs (the configured delay is under a period) and fault at the next.
-    assert 0 < emulator_config.lockstep_command_delay_s < emulator_config.period_s
-    assert len(run.trace.t) == drop_from + w - SYNCS_BEFORE_CLOSED_LOOP
+    # watchdog_cycles silent SYNCs and fault at the next. A command delayed by a full period
+    # lands just after that tick's watchdog check, which tolerates one SYNC more.
+    delay_in_periods = emulator_config.lockstep_command_delay_s / emulator_config.period_s
+    extra = 1 if delay_in_periods >= 1 else 0
+    assert len(run.trace.t) == drop_from + w + extra - SYNCS_BEFORE_CLOSED_LOOP
     assert all(run.trace.fresh)
     assert wrapper[0].dropped > 0
     assert rig.service.report()["drive_states"] == {name: "FAULT" for name in role_to_drive.values()}

@@ -285,13 +285,13 @@ def test_commands_take_effect_at_the_configured_lockstep_delay(config, make_node
 
     runs = {
         (name, step): _force_step_run(config, make_node, delay, step)
-        for name, delay in (("0", 0.0), ("cfg", config.lockstep_command_delay_s), ("P", period))
+        for name, delay in (("0", 0.0), ("mid", 0.3 * period), ("P", period))
         for step in (False, True)
     }
     k = 11  # the first SYNC after the step command (sent after SYNC 10)
 
     # Up to SYNC 10 the step is not sent yet: the same bytes with and without it, for any delay.
-    for name in ("0", "cfg", "P"):
+    for name in ("0", "mid", "P"):
         for j in range(1, k):
             assert raw(runs[name, True], j) == raw(runs[name, False], j)
         assert x(runs[name, False], 10) > 0  # F_old does move the stage
@@ -302,11 +302,12 @@ def test_commands_take_effect_at_the_configured_lockstep_delay(config, make_node
     # bit for bit; the step shows from SYNC 12.
     assert raw(runs["P", True], k) == raw(runs["P", False], k)
     assert x(runs["P", True], k + 1) != x(runs["P", False], k + 1)
-    # The configured delay (a fraction of a period) lies in between.
-    assert 0 < config.lockstep_command_delay_s < period
-    effect = {n: x(runs[n, True], k) - x(runs[n, False], k) for n in ("0", "cfg", "P")}
+    # A delay of a fraction of a period lies in between.
+    effect = {n: x(runs[n, True], k) - x(runs[n, False], k) for n in ("0", "mid", "P")}
     assert effect["P"] == 0.0
-    assert 0.0 < effect["cfg"] < effect["0"]
+    assert 0.0 < effect["mid"] < effect["0"]
+    # The shipped default is the synchronous-PDO case (what realtime shows here, README "Timing").
+    assert config.lockstep_command_delay_s == period
     # The same step, so the sample after it differs between delay 0 and one period.
     assert x(runs["0", True], k) != x(runs["P", True], k)
     # A delay of exactly one period shifts every command by one SYNC: the trajectory is the
