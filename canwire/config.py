@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-from typing import Any, Mapping, TypeVar
+from typing import Any, Callable, Mapping, TypeVar
+
+import cantools
+
+from canwire.codec import load_dbc
 
 T = TypeVar("T")
 
@@ -124,3 +128,21 @@ def _merge(base: dict[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
         else:
             merged[key] = value
     return merged
+
+
+def dbc_named_by(top: Section) -> cantools.database.can.Database:
+    """The DBC that the config's `dbc` key names."""
+    dbc_path = top.path_to("dbc")  # a missing file is already a ConfigError naming the key
+    try:
+        return load_dbc(str(dbc_path))
+    except ValueError as exc:
+        raise top.error("dbc", str(exc)) from None
+
+
+def parameters_named_by(top: Section, key: str, build: Callable[[Mapping[str, Any]], T]) -> T:
+    """The parameter file that the config's `key` names, built by `build` (a ValueError names the file)."""
+    parameters = load_toml(top.path_to(key))
+    try:
+        return build(parameters.values)
+    except ValueError as exc:
+        raise ConfigError(f"{parameters.path}: {exc}") from None

@@ -10,6 +10,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import can
+
+from canwire.bus import describe, open_bus, resolve_bus_config
+
 EXIT_OK = 0
 EXIT_RUN_FAILED = 1  # the run started but ended in a fault (for example silent drives)
 EXIT_BAD_CONFIG = 2
@@ -24,6 +28,12 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--port", type=int, help="udp_multicast: UDP port (what isolates concurrent runs)")
     parser.add_argument("--log-level", default="INFO", help="logging level on stderr (default INFO)")
     parser.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
+
+
+def open_bus_from(args: argparse.Namespace) -> tuple[can.BusABC, str]:
+    """The bus the flags (over python-can's own config) name, and a description for the log."""
+    config = resolve_bus_config(args.interface, args.channel, args.port)
+    return open_bus(config), describe(config)
 
 
 def setup_logging(level: str, name: str) -> None:

@@ -11,7 +11,7 @@ import json
 import logging
 import sys
 
-from canwire.bus import BusOpenError, describe, open_bus, resolve_bus_config
+from canwire.bus import BusOpenError
 from canwire.config import ConfigError
 from canwire.daemon import (
     EXIT_BAD_CONFIG,
@@ -21,14 +21,15 @@ from canwire.daemon import (
     StopFlag,
     add_bus_arguments,
     fail,
+    open_bus_from,
     setup_logging,
     write_json,
 )
 from controller.bus_io import ControllerBus
-from controller.config import DECOUPLING_MODES, load_controller_config
+from controller.config import DECOUPLING_MODES, ControllerConfig, load_controller_config
 from controller.evaluation.plot import plot_step
 from controller.law import build_fine_stage_law, step_reference
-from controller.loop import ControlLoop, Outcome, Pacing
+from controller.loop import ControlLoop, Outcome, Pacing, RunResult
 from controller.results import build_results, write_trace_csv
 
 PROGRAM = "canrig-controller"
@@ -61,8 +62,7 @@ def main(argv: list[str] | None = None) -> int:
             args.config, period_s=args.period, L_fx=args.L_fx, decoupling=args.decoupling, duration_s=args.duration
         )
         law, design = build_fine_stage_law(config)
-        bus_config = resolve_bus_config(args.interface, args.channel, args.port)
-        bus = open_bus(bus_config)
+        bus, where = open_bus_from(args)
     except (ConfigError, ValueError) as exc:
         return fail(PROGRAM, str(exc), EXIT_BAD_CONFIG)
     except BusOpenError as exc:
@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
         pacing = Pacing(args.pacing)
         log.info(
             "controlling %s on %s, %s pacing, %s at L_fx = %.4g m",
-            config.path.name, describe(bus_config), pacing.value, config.actuation.decoupling, config.actuation.L_fx,
+            config.path.name, where, pacing.value, config.actuation.decoupling, config.actuation.L_fx,
         )
         loop = ControlLoop(config, cbus, law, step_reference(config.scenario), pacing, should_stop=stop)
         run = loop.run()
@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     return EXIT_OK
 
 
-def _write_outputs(args: argparse.Namespace, config, run, results: dict) -> None:
+def _write_outputs(args: argparse.Namespace, config: ControllerConfig, run: RunResult, results: dict) -> None:
     if args.results:
         write_json(args.results, results)
     if args.trace:

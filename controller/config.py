@@ -7,8 +7,8 @@ from pathlib import Path
 
 import cantools
 
-from canwire.codec import load_dbc, message_by_name, require_signal
-from canwire.config import ConfigError, Section, load_toml
+from canwire.codec import message_by_name, require_signal
+from canwire.config import ConfigError, Section, dbc_named_by, load_toml, parameters_named_by
 from controller.laws.pid import DEFAULT_POLE_PATTERNS
 from controller.models.fine_stage import FineStageModelParams
 
@@ -107,8 +107,8 @@ def load_controller_config(path: str | Path, **overrides: float | str) -> Contro
     conventions, e2e = top.section("conventions"), top.section("e2e")
     config = ControllerConfig(
         path=top.path,
-        db=_load_db(top),
-        model=_load_model(top),
+        db=dbc_named_by(top),
+        model=parameters_named_by(top, "plant", FineStageModelParams.from_mapping),
         counter_signal=e2e.get("counter_signal", str),
         crc_signal=e2e.get("crc_signal", str),
         nmt_state_signal=conventions.get("nmt_state_signal", str),
@@ -127,22 +127,6 @@ def load_controller_config(path: str | Path, **overrides: float | str) -> Contro
     )
     _check_against_dbc(config, top)
     return config
-
-
-def _load_db(top: Section) -> cantools.database.can.Database:
-    dbc_path = top.path_to("dbc")  # a missing file is already a ConfigError naming the key
-    try:
-        return load_dbc(str(dbc_path))
-    except ValueError as exc:
-        raise top.error("dbc", str(exc)) from None
-
-
-def _load_model(top: Section) -> FineStageModelParams:
-    plant_file = load_toml(top.path_to("plant"))
-    try:
-        return FineStageModelParams.from_mapping(plant_file.values)
-    except ValueError as exc:
-        raise ConfigError(f"{plant_file.path}: {exc}") from None
 
 
 def _timing(s: Section, overrides: dict) -> Timing:

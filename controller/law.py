@@ -8,6 +8,8 @@ go out; the loop owns the bus.
 
 from __future__ import annotations
 
+from typing import Callable
+
 from controller.analysis.margins import analyse_fine_stage
 from controller.config import ControllerConfig, LoopConfig, StepScenario
 from controller.laws.decoupling import Decoupler, thrust_ratio
@@ -85,7 +87,7 @@ def loop_poles(loop: LoopConfig) -> tuple[complex, ...]:
     return bandwidth_poles(loop.bandwidth_hz, loop.damping, loop.real_pole_ratio)
 
 
-def step_reference(scenario: StepScenario):
+def step_reference(scenario: StepScenario) -> Callable[[float], dict[str, float]]:
     """x_m steps by step_m at step_at_s; theta_y is held at 0."""
 
     def reference(t: float) -> dict[str, float]:

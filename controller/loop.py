@@ -127,7 +127,6 @@ class ControlLoop:
         self._statuses = {role: DriveStatus.UNKNOWN for role in config.drives}
         self._controlwords = {role: 0 for role in config.drives}
         self.total_cycles = 0  # every SYNC of the run, all phases (for the bus load)
-        self.total_wall_s = 0.0
         self._k = 0  # slots of the absolute deadline grid since the loop started
         self._t0 = 0.0
 
@@ -138,20 +137,17 @@ class ControlLoop:
         outcome, reason = self._connect()
         if outcome is None:
             outcome, reason = self._enable()
-        closed_loop_timing = CycleTiming()
+        closed_loop_timing = CycleTiming()  # the statistics describe the closed loop only
         if outcome is None:
+            self.timing = closed_loop_timing = CycleTiming(started=self.clock())
             outcome, reason = self._closed_loop()
-            self.timing.wall_s = self.clock() - self.timing.started
-            closed_loop_timing = self.timing
-            self.total_cycles += self.timing.cycles
+            closed_loop_timing.wall_s = self.clock() - closed_loop_timing.started
             self.timing = CycleTiming()
         if outcome is Outcome.FEEDBACK_LOST:
             # The drives' states are unknown: remove voltage at once rather than step down.
             self._disable(self.config.timing.stale_feedback_cycles, wait_s=self.period, blind=True)
         elif outcome is not Outcome.NO_ANSWER:
             self._disable(self.config.timing.enable_timeout_cycles)
-        self.total_cycles += self.timing.cycles
-        self.total_wall_s = self.clock() - self._t0
         log.info("run %s: %s", outcome.value, reason)
         return RunResult(outcome, reason, self.trace, closed_loop_timing, self.emergencies, self.total_cycles)
 
@@ -179,8 +175,6 @@ class ControlLoop:
 
     def _closed_loop(self) -> tuple[Outcome, str]:
         self.law.reset()
-        self.total_cycles += self.timing.cycles
-        self.timing = CycleTiming(started=self.clock())  # the statistics describe the closed loop only
         n_cycles = round(self.config.scenario.duration_s / self.period)
         held: dict[str, float] = {role: 0.0 for role in self.config.drives}
         stale = 0
@@ -280,6 +274,7 @@ class ControlLoop:
         if self.pacing is Pacing.REALTIME and end > deadline + self.period:
             self.timing.deadline_misses += 1
         self.timing.cycles += 1
+        self.total_cycles += 1
         self._k += 1
         return feedback
 

@@ -6,7 +6,7 @@ import argparse
 import logging
 import sys
 
-from canwire.bus import BusOpenError, describe, open_bus, resolve_bus_config
+from canwire.bus import BusOpenError
 from canwire.config import ConfigError
 from canwire.daemon import (
     EXIT_BAD_CONFIG,
@@ -15,6 +15,7 @@ from canwire.daemon import (
     StopFlag,
     add_bus_arguments,
     fail,
+    open_bus_from,
     setup_logging,
     write_json,
 )
@@ -42,15 +43,14 @@ def main(argv: list[str] | None = None) -> int:
     stop = StopFlag()
     try:
         config = load_emulator_config(args.config, period_s=args.period)
-        bus_config = resolve_bus_config(args.interface, args.channel, args.port)
-        bus = open_bus(bus_config)
+        bus, where = open_bus_from(args)
     except ConfigError as exc:
         return fail(PROGRAM, str(exc), EXIT_BAD_CONFIG)
     except BusOpenError as exc:
         return fail(PROGRAM, str(exc), EXIT_NO_BUS)
     try:
         service = EmulatorService(config, bus, Pacing(args.pacing), command_delay_s=args.command_delay)
-        log.info("emulating %s on %s, %s pacing", config.path.name, describe(bus_config), args.pacing)
+        log.info("emulating %s on %s, %s pacing", config.path.name, where, args.pacing)
         service.run(stop)
         log.info("stopping on %s after %d SYNCs", stop.signal_name or "request", service.sync_count)
         report = service.report()

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import cantools
 
-from canwire.codec import load_dbc, message_by_name, require_signal
-from canwire.config import ConfigError, Section, load_toml
+from canwire.codec import message_by_name, require_signal
+from canwire.config import ConfigError, Section, dbc_named_by, load_toml, parameters_named_by
 from emulator.physics.fine_stage import FineStagePhysicsParams
 
 PLANT_INPUTS = ("f_x1", "f_x2", "tau_y")
@@ -80,8 +80,8 @@ class EmulatorConfig:
 def load_emulator_config(path: str | Path, period_s: float | None = None) -> EmulatorConfig:
     """Read and check the emulator config; any problem raises ConfigError (one line)."""
     top = load_toml(path)
-    db = _load_db(top)
-    plant = _load_plant(top)
+    db = dbc_named_by(top)
+    plant = parameters_named_by(top, "plant", FineStagePhysicsParams.from_mapping)
     timing = top.section("timing")
     geometry = top.section("geometry")
     e2e = top.section("e2e")
@@ -110,22 +110,6 @@ def load_emulator_config(path: str | Path, period_s: float | None = None) -> Emu
     )
     _check_against_dbc(config, top)
     return config
-
-
-def _load_db(top: Section) -> cantools.database.can.Database:
-    dbc_path = top.path_to("dbc")  # a missing file is already a ConfigError naming the key
-    try:
-        return load_dbc(str(dbc_path))
-    except ValueError as exc:
-        raise top.error("dbc", str(exc)) from None
-
-
-def _load_plant(top: Section) -> FineStagePhysicsParams:
-    plant_file = load_toml(top.path_to("plant"))
-    try:
-        return FineStagePhysicsParams.from_mapping(plant_file.values)
-    except ValueError as exc:
-        raise ConfigError(f"{plant_file.path}: {exc}") from None
 
 
 def _drive(name: str, s: Section) -> DriveConfig:
