@@ -72,6 +72,7 @@ class Run:
     stderr: str
     controller: dict | None
     emulator: dict | None
+    emulator_returncode: int
 
 
 def run_pair(tmp: Path, *controller_args: str, rig: str = "fine_stage", emulator_args: tuple[str, ...] = (),
@@ -84,9 +85,9 @@ def run_pair(tmp: Path, *controller_args: str, rig: str = "fine_stage", emulator
         done = subprocess.run(controller_command(bus, tmp, controller_config or rig, *controller_args), capture_output=True,
                               text=True, env=env(), cwd=ROOT, timeout=300)
     finally:
-        stop(emulator)
+        emulator_returncode = stop(emulator)
     return Run(done.returncode, done.stdout, done.stderr, read_json(tmp / "controller.json"),
-               read_json(tmp / "emulator.json"))
+               read_json(tmp / "emulator.json"), emulator_returncode)
 
 
 def read_json(path: Path) -> dict | None:

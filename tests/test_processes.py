@@ -45,6 +45,7 @@ def test_step_scenario_runs_over_two_processes(tmp_path):
     assert run.emulator["frames"]["rx"]["SYNC"] == results["frames"]["tx"]["SYNC"]
     assert results["frames"]["errors_total"] == 0 and run.emulator["frames"]["errors_total"] == 0
     assert set(run.emulator["drive_states"].values()) == {"SWITCH_ON_DISABLED"}  # clean disable
+    assert run.emulator_returncode == 0  # SIGTERM: a clean stop, its report written
     assert results["bus_load"]["percent"] > results["bus_load"]["percent_without_evaluation_frames"] > 0
 
 
