@@ -23,6 +23,7 @@ from daemons import ROOT, UdpBus, controller_command, env, read_json, run_pair, 
 pytestmark = pytest.mark.processes
 SHORT = ("--duration", "0.4")
 JUNK_SPACING_S = 0.004
+REALTIME_PERIOD_S = 0.004  # 250 Hz: what this 2-core machine holds over udp_multicast (README "Timing")
 
 
 def metrics(results: dict, source: str = "true") -> dict:
@@ -115,10 +116,10 @@ def test_sigterm_stops_the_controller_cleanly(tmp_path):
 
 def test_killed_emulator_is_detected_and_the_controller_stops(tmp_path):
     bus = UdpBus.fresh()
-    emulator = start_emulator(bus, tmp_path)
+    emulator = start_emulator(bus, tmp_path, "fine_stage", "--pacing", "realtime", "--period", str(REALTIME_PERIOD_S))
     log = tmp_path / "controller.log"
     controller = subprocess.Popen(
-        controller_command(bus, tmp_path, "fine_stage", "--duration", "600", "--pacing", "realtime", "--period", "0.002"),
+        controller_command(bus, tmp_path, "fine_stage", "--duration", "600", "--pacing", "realtime", "--period", str(REALTIME_PERIOD_S)),
         stderr=open(log, "w"), env=env(), cwd=ROOT,
     )
     try:
@@ -245,7 +246,6 @@ def _daemon(name: str) -> list[str]:
     return [sys.executable, "-m", name]
 
 
-REALTIME_PERIOD_S = 0.004  # 250 Hz: what this 2-core machine holds over udp_multicast (README "Timing")
 MAX_INCOMPLETE_FRACTION = 0.03  # beyond this the realtime run is no longer the plant under the law
 
 
