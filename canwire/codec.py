@@ -57,7 +57,6 @@ class FrameStats:
     ignored: Counter = field(default_factory=Counter)  # known IDs this side does not listen to
     errors: Counter = field(default_factory=Counter)  # by RxError value
     errors_by_id: Counter = field(default_factory=Counter)  # by "0x1ab"
-    tx_frames: Counter = field(default_factory=Counter)  # by (dlc, is_extended), for bus load
 
     def as_dict(self) -> dict:
         return {
@@ -152,7 +151,6 @@ class BusCodec:
             pattern = slot.crc_patterns[crc8_sae_j1850(data)]
             data = bytes(b | p for b, p in zip(data, pattern))
         self.stats.tx[name] += 1
-        self.stats.tx_frames[(len(data), message.is_extended_frame)] += 1
         return can.Message(
             arbitration_id=message.frame_id,
             is_extended_id=message.is_extended_frame,

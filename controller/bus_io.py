@@ -48,12 +48,13 @@ class ControllerBus:
         self._send(self.codec.encode(self.config.sync_message, {}))
 
     def send_commands(self, commands: dict[str, tuple[int, float]]) -> None:
-        """commands: role -> (controlword, setpoint in SI units)."""
+        """commands: role -> (controlword, setpoint in SI units); encoded first, sent as one burst."""
+        frames = []
         for role, (controlword, setpoint) in commands.items():
             d = self.config.drives[role]
-            frame = self.codec.encode(
-                d.command_message, {d.controlword_signal: controlword, d.setpoint_signal: setpoint}
-            )
+            signals = {d.controlword_signal: controlword, d.setpoint_signal: setpoint}
+            frames.append(self.codec.encode(d.command_message, signals))
+        for frame in frames:
             self._send(frame)
 
     def _send(self, frame: can.Message) -> None:

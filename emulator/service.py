@@ -118,29 +118,33 @@ class EmulatorService:
     # ---- frames out ----------------------------------------------------------------
 
     def _publish(self, sample: PlantSample) -> None:
+        """Every node's answer to one SYNC, encoded first and then sent as one burst."""
         values = {"x_m": sample.x_m, "theta_y": sample.theta_y}
-        for sensor in self.config.sensors:
-            self._send_counts(sensor.message, sensor.signal, values[sensor.quantity])
+        frames = [self._counts_frame(s.message, s.signal, values[s.quantity]) for s in self.config.sensors]
         for d in self.config.drives:
             drive = self.rig.drives[d.name]
-            self._send(d.feedback_message, {d.statusword_signal: drive.statusword(), d.actual_signal: drive.output()})
-        for truth in self.config.truth:
-            self._send_counts(truth.message, truth.signal, values[truth.quantity])
+            signals = {d.statusword_signal: drive.statusword(), d.actual_signal: drive.output()}
+            frames.append(self.codec.encode(d.feedback_message, signals))
+        frames += [self._counts_frame(t.message, t.signal, values[t.quantity]) for t in self.config.truth]
+        for frame in frames:
+            self._transmit(frame)
 
-    def _send_counts(self, message: str, signal: str, value: float) -> None:
+    def _counts_frame(self, message: str, signal: str, value: float) -> can.Message:
         """A position as integer counts of the signal's DBC factor, clamped to its range."""
         sig = self.codec.message(message).get_signal_by_name(signal)
         counts = round(value / sig.scale)
         low, high = round(sig.minimum / sig.scale), round(sig.maximum / sig.scale)
-        self._send(message, {signal: min(max(counts, low), high)}, raw=True)
+        return self.codec.encode(message, {signal: min(max(counts, low), high)}, raw=True)
 
-    def _send(self, message: str, signals: dict, raw: bool = False) -> None:
-        frame = self.codec.encode(message, signals, raw=raw)
+    def _send(self, message: str, signals: dict) -> None:
+        self._transmit(self.codec.encode(message, signals))
+
+    def _transmit(self, frame: can.Message) -> None:
         try:
             self.bus.send(frame)
         except can.CanError as exc:  # a full queue or a bus-off: count, keep running
             self.codec.stats.errors["tx_failed"] += 1
-            log.warning("send of %s failed: %s", message, exc)
+            log.warning("send of 0x%x failed: %s", frame.arbitration_id, exc)
 
     def _send_emcy(self, message: str, emergency: Emergency) -> None:
         """EMCY: error code and register; the manufacturer-specific bytes stay zero."""
