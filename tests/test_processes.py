@@ -76,6 +76,27 @@ def test_second_dbc_variant_needs_no_code_change(tmp_path):
     assert v["x"]["settling_time_s"] == pytest.approx(m["x"]["settling_time_s"], abs=0.003)
 
 
+def test_precompensator_matches_thrust_distribution_at_the_same_virtual_point(tmp_path):
+    """Eq (25): a fixed split (L_phys = 0) plus k21 = 0.033 acts like a split placed at 0.033 m."""
+    split = run_pair(tmp_path / "split", "--L-fx", "0.033")
+    precompensated = run_pair(tmp_path / "k21", "--L-fx", "0.033", "--decoupling", "precompensator")
+    assert split.returncode == 0 and precompensated.returncode == 0, precompensated.stderr
+    design = precompensated.controller["design"]
+    assert design["k21"] == pytest.approx(0.033) and design["thrust_ratio_a"] == pytest.approx(0.021 / 0.099)
+    s, k = metrics(split.controller), metrics(precompensated.controller)
+    # Equal on the linear model; what is left is the nonlinearity and the quantisation.
+    assert k["theta_y"]["peak_rad"] == pytest.approx(s["theta_y"]["peak_rad"], rel=0.01)
+    assert k["x"]["overshoot_percent"] == pytest.approx(s["x"]["overshoot_percent"], abs=0.02)
+
+
+def test_sigint_stops_the_emulator_cleanly(tmp_path):
+    emulator = start_emulator(UdpBus.fresh(), tmp_path)
+    wait_for_line(tmp_path / "emulator.log", "emulating")
+    assert stop(emulator, signal.SIGINT) == 0
+    assert read_json(tmp_path / "emulator.json")["sync_count"] == 0
+    assert "stopping on SIGINT" in (tmp_path / "emulator.log").read_text()
+
+
 def test_a_dbc_edit_on_one_side_only_is_caught(tmp_path):
     """The emulator on the variant DBC, the controller on the main one: nothing valid arrives."""
     bus = UdpBus.fresh()
