@@ -267,6 +267,7 @@ def _daemon(name: str) -> list[str]:
     return [sys.executable, "-m", name]
 
 
+REALTIME_ATTEMPTS = 3
 MAX_INCOMPLETE_FRACTION = 0.03  # beyond this the realtime run is no longer the plant under the law
 
 
@@ -278,31 +279,40 @@ def test_realtime_and_lockstep_agree_when_their_delays_agree(tmp_path):
     25 % of its peak (RMS). Measured on this machine under load: 0.5 % and 7 %. The step comes
     late (0.1 s), after the first cycles in which a cold process may answer late.
 
-    What this does not show: at 250 Hz the delay's own effect (x 0.75 um, theta 1.6 urad RMS
-    between 0 and 1.6 ms) is below this jitter, so the test catches a broken realtime path
-    (a lost cycle, a lagging sample, instability), not a wrong delay. README "Timing".
+    And the delay is what makes them agree: lockstep with the delay one period longer is at
+    least three times further from the realtime run (measured here: 15-30 times).
     """
     config = tmp_path / "controller.toml"
     config.write_text(f'extends = "{ROOT / "rigs" / "fine_stage" / "controller.toml"}"\n'
                       "[scenario]\nstep_at_s = 0.1\nduration_s = 1.0\n")
     common = ("--period", str(REALTIME_PERIOD_S), "--L-fx", "0.0")
-    realtime = run_pair(tmp_path / "rt", *common, "--pacing", "realtime", "--trace", str(tmp_path / "rt.csv"),
-                        emulator_args=("--pacing", "realtime", "--period", str(REALTIME_PERIOD_S)),
-                        controller_config=config)
-    assert realtime.returncode == 0, realtime.stderr
-    cycle_time = realtime.controller["cycle_time"]
-    incomplete = cycle_time["incomplete_feedback_cycles"] / cycle_time["cycles"]
-    if incomplete > MAX_INCOMPLETE_FRACTION:
-        pytest.skip(f"machine too loaded to hold {1 / REALTIME_PERIOD_S:.0f} Hz realtime: {incomplete:.0%} of cycles incomplete")
+    for _attempt in range(REALTIME_ATTEMPTS):  # a precondition on the machine, retried; never the assertions
+        realtime = run_pair(tmp_path / "rt", *common, "--pacing", "realtime", "--trace", str(tmp_path / "rt.csv"),
+                            emulator_args=("--pacing", "realtime", "--period", str(REALTIME_PERIOD_S)),
+                            controller_config=config)
+        assert realtime.returncode == 0, realtime.stderr
+        cycle_time = realtime.controller["cycle_time"]
+        incomplete = cycle_time["incomplete_feedback_cycles"] / cycle_time["cycles"]
+        if incomplete <= MAX_INCOMPLETE_FRACTION:
+            break
+    else:
+        pytest.skip(f"machine too loaded to hold {1 / REALTIME_PERIOD_S:.0f} Hz realtime: "
+                    f"{incomplete:.0%} of cycles incomplete in {REALTIME_ATTEMPTS} attempts")
     delay = realtime.emulator["command_delay_after_sync_s"]["p50"]
     lockstep = run_pair(tmp_path / "ls", *common, "--trace", str(tmp_path / "ls.csv"),
                         emulator_args=("--period", str(REALTIME_PERIOD_S), "--command-delay", str(delay)),
                         controller_config=config)
-    assert lockstep.returncode == 0, lockstep.stderr
-    rt, ls = _trace(tmp_path / "rt.csv"), _trace(tmp_path / "ls.csv")
+    late = run_pair(tmp_path / "late", *common, "--trace", str(tmp_path / "late.csv"),
+                    emulator_args=("--period", str(REALTIME_PERIOD_S), "--command-delay", str(delay + REALTIME_PERIOD_S)),
+                    controller_config=config)
+    assert lockstep.returncode == 0 and late.returncode == 0, lockstep.stderr + late.stderr
+    rt, ls, off = (_trace(tmp_path / f"{name}.csv") for name in ("rt", "ls", "late"))
     step = lockstep.controller["metrics"]["true"]
     assert _rms_difference(rt["true_x_m"], ls["true_x_m"]) < 0.02 * 100e-6
     assert _rms_difference(rt["true_theta_y"], ls["true_theta_y"]) < 0.25 * step["theta_y"]["peak_rad"]
+    for signal_name in ("true_x_m", "true_theta_y"):
+        matched, mismatched = _rms_difference(rt[signal_name], ls[signal_name]), _rms_difference(rt[signal_name], off[signal_name])
+        assert 3 * matched < mismatched, signal_name
 
 
 def _trace(path) -> dict[str, np.ndarray]:
