@@ -42,6 +42,7 @@ from emulator.config import EmulatorConfig, load_emulator_config
 from emulator.drives.cia402 import Drive, DriveState, Emergency, statusword
 from emulator.service import EmulatorService
 from emulator.service import Pacing as EmulatorPacing
+from test_cia402 import drive_in  # the same public-call paths to each drive state
 
 ROOT = Path(__file__).resolve().parent.parent
 RIG = ROOT / "rigs" / "fine_stage"
@@ -435,30 +436,6 @@ def test_stop_request_gives_stopped_and_disabled_drives(make_rig, role_to_drive,
 # ---- the CiA 402 master against the emulated drive ----------------------------------------------
 
 PERIOD = 0.001
-# How to reach each state with public calls (as in tests/test_cia402.py).
-PATHS: dict[DriveState, list] = {
-    DriveState.NOT_READY_TO_SWITCH_ON: [],
-    DriveState.SWITCH_ON_DISABLED: ["update"],
-    DriveState.READY_TO_SWITCH_ON: ["update", 0x06],
-    DriveState.SWITCHED_ON: ["update", 0x06, 0x07],
-    DriveState.OPERATION_ENABLED: ["update", 0x06, 0x07, 0x0F],
-    DriveState.QUICK_STOP_ACTIVE: ["update", 0x06, 0x07, 0x0F, 0x02],
-    DriveState.FAULT_REACTION_ACTIVE: ["update", 0x06, 0x07, 0x0F, "fault"],
-    DriveState.FAULT: ["update", 0x06, 0x07, 0x0F, "fault", "update"],
-}
-
-
-def _drive_in(state: DriveState) -> Drive:
-    drive = Drive(limit=2.0, watchdog_cycles=10, period_s=PERIOD)
-    for step in PATHS[state]:
-        if step == "update":
-            drive.update(0.0)
-        elif step == "fault":
-            drive.fault(Emergency(0x5000, 0x01))
-        else:
-            drive.on_command(0.0, step, 1.0)
-    assert drive.state is state
-    return drive
 
 
 @pytest.mark.parametrize("state", list(DriveState), ids=lambda s: s.name)
@@ -514,7 +491,7 @@ ENABLE_WALKS = {
 
 @pytest.mark.parametrize("state", list(DriveState), ids=lambda s: s.name)
 def test_controlword_towards_enabled_walks_the_drive_to_operation_enabled(state: DriveState) -> None:
-    drive = _drive_in(state)
+    drive = drive_in(state)
     words = _walk(drive, controlword_towards_enabled, lambda s: s is DriveStatus.OPERATION_ENABLED)
     assert words == ENABLE_WALKS[state]
     assert drive.state is DriveState.OPERATION_ENABLED
@@ -524,7 +501,7 @@ def test_fault_reset_needs_a_rising_edge_of_bit_7() -> None:
     assert controlword_towards_enabled(DriveStatus.FAULT, 0x0F) == CW_FAULT_RESET
     assert controlword_towards_enabled(DriveStatus.FAULT, CW_FAULT_RESET) == CW_DISABLE_VOLTAGE
     # A master that last sent 0x80 (a reset that did not take) drops bit 7 first.
-    drive = _drive_in(DriveState.FAULT)
+    drive = drive_in(DriveState.FAULT)
     drive.on_command(0.0, CW_FAULT_RESET, 0.0)  # consumed: FAULT -> SWITCH_ON_DISABLED
     drive.fault(Emergency(0x5000, 0x01))
     drive.update(0.0)
@@ -565,7 +542,7 @@ DISABLE_WALKS = {
 
 @pytest.mark.parametrize("state", list(DriveState), ids=lambda s: s.name)
 def test_controlword_towards_disabled_walks_the_drive_to_disabled(state: DriveState) -> None:
-    drive = _drive_in(state)
+    drive = drive_in(state)
     words = _walk(drive, lambda status, _last: controlword_towards_disabled(status), is_disabled)
     assert words == DISABLE_WALKS[state]
     assert drive.state in (DriveState.SWITCH_ON_DISABLED, DriveState.FAULT)
@@ -573,7 +550,7 @@ def test_controlword_towards_disabled_walks_the_drive_to_disabled(state: DriveSt
 
 
 def test_first_disabling_word_turns_the_output_off() -> None:
-    drive = _drive_in(DriveState.OPERATION_ENABLED)
+    drive = drive_in(DriveState.OPERATION_ENABLED)
     assert drive.output() == 1.0
     drive.on_command(0.0, controlword_towards_disabled(DriveStatus.OPERATION_ENABLED), 1.0)
     assert drive.state is DriveState.SWITCHED_ON
