@@ -13,6 +13,7 @@ from typing import Any
 import can
 
 from canwire.bus import describe, open_bus, resolve_bus_config
+from canwire.systemd import SystemdNotifier
 
 EXIT_OK = 0
 EXIT_RUN_FAILED = 1  # the run started but ended in a fault (for example silent drives)
@@ -45,10 +46,12 @@ def setup_logging(level: str, name: str) -> None:
 
 
 class StopFlag:
-    """Set by SIGINT or SIGTERM; loops poll it, so the daemon stops between cycles."""
+    """Set by SIGINT or SIGTERM; loops poll it once per iteration, so the daemon stops between
+    cycles. Being polled is also the proof of life: each poll may feed systemd's watchdog."""
 
-    def __init__(self) -> None:
+    def __init__(self, notifier: SystemdNotifier | None = None) -> None:
         self.signal_name: str | None = None
+        self.notifier = notifier or SystemdNotifier()
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._handle)
 
@@ -56,6 +59,7 @@ class StopFlag:
         self.signal_name = signal.Signals(signum).name
 
     def __call__(self) -> bool:
+        self.notifier.keep_alive()
         return self.signal_name is not None
 
 

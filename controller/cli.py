@@ -75,7 +75,9 @@ def main(argv: list[str] | None = None) -> int:
             config.path.name, where, pacing.value, config.actuation.decoupling, config.actuation.L_fx,
         )
         loop = ControlLoop(config, cbus, law, step_reference(config.scenario), pacing, should_stop=stop)
+        stop.notifier.ready(f"controlling {config.path.parent.name} on {where}, {pacing.value}")
         run = loop.run()
+        stop.notifier.stopping()
         results = build_results(config, pacing, run, cbus, design)
         _write_outputs(args, config, run, results)
     finally:

@@ -51,7 +51,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         service = EmulatorService(config, bus, Pacing(args.pacing), command_delay_s=args.command_delay)
         log.info("emulating %s on %s, %s pacing", config.path.name, where, args.pacing)
+        stop.notifier.ready(f"emulating {config.path.parent.name} on {where}, {args.pacing}")
         service.run(stop)
+        stop.notifier.stopping()
         log.info("stopping on %s after %d SYNCs", stop.signal_name or "request", service.sync_count)
         report = service.report()
         log.info("frames: %s", report["frames"])

@@ -1,0 +1,111 @@
+"""The daemons as services: sd_notify readiness and watchdog, and unit files systemd accepts."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from canwire.systemd import SystemdNotifier
+from daemons import ROOT, RIGS, UdpBus, env, stop, wait_for_line
+
+UNITS = ROOT / "systemd"
+
+
+@pytest.fixture
+def notify_socket(tmp_path):
+    path = tmp_path / "notify.sock"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(path))
+    sock.settimeout(30)
+    yield path, sock
+    sock.close()
+
+
+def messages(sock: socket.socket, until: str) -> list[str]:
+    """Datagrams received until one contains `until`."""
+    received = []
+    while not received or until not in received[-1]:
+        received.append(sock.recv(4096).decode())
+    return received
+
+
+def test_without_notify_socket_every_call_is_a_no_op():
+    notifier = SystemdNotifier(environ={})
+    assert not notifier.active
+    notifier.ready("x"), notifier.keep_alive(), notifier.stopping()  # nothing to send to, no error
+
+
+def test_ready_status_and_watchdog_at_half_the_interval(notify_socket):
+    path, sock = notify_socket
+    now = [100.0]
+    notifier = SystemdNotifier(environ={"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "2000000"}, clock=lambda: now[0])
+    notifier.ready("emulating fine_stage")
+    assert sock.recv(4096).decode() == "READY=1\nSTATUS=emulating fine_stage"
+    notifier.keep_alive()
+    assert sock.recv(4096).decode() == "WATCHDOG=1"
+    sock.settimeout(0.05)
+    now[0] += 0.99  # under half of 2 s: no ping
+    notifier.keep_alive()
+    with pytest.raises(socket.timeout):
+        sock.recv(4096)
+    now[0] += 0.02
+    notifier.keep_alive()
+    assert sock.recv(4096).decode() == "WATCHDOG=1"
+
+
+def test_watchdog_meant_for_another_process_is_ignored(notify_socket):
+    path, sock = notify_socket
+    environ = {"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "1000000", "WATCHDOG_PID": str(os.getpid() + 1)}
+    SystemdNotifier(environ=environ).keep_alive()
+    sock.settimeout(0.05)
+    with pytest.raises(socket.timeout):
+        sock.recv(4096)
+
+
+@pytest.mark.processes
+def test_emulator_daemon_notifies_ready_feeds_the_watchdog_and_says_stopping(tmp_path, notify_socket):
+    path, sock = notify_socket
+    environment = {**env(), "NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "400000"}
+    command = [sys.executable, "-m", "emulator", "--config", str(RIGS / "fine_stage" / "emulator.toml"),
+               *UdpBus.fresh().args(), "--pacing", "realtime"]
+    emulator = subprocess.Popen(command, stderr=open(tmp_path / "emulator.log", "w"), env=environment, cwd=ROOT)
+    try:
+        first = messages(sock, "READY=1")
+        assert first[-1].startswith("READY=1\nSTATUS=emulating fine_stage")
+        assert "WATCHDOG=1" in messages(sock, "WATCHDOG=1")[-1]
+        assert "WATCHDOG=1" in messages(sock, "WATCHDOG=1")[-1]  # and again: it keeps feeding it
+        emulator.send_signal(signal.SIGTERM)
+        assert "STOPPING=1" in messages(sock, "STOPPING=1")[-1]
+    finally:
+        assert stop(emulator) == 0
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze is not installed here")
+def test_unit_files_pass_systemd_analyze_verify(tmp_path):
+    """The units as installed in /opt/canrig, pointed at this checkout and its interpreter."""
+    bin_dir = str(Path(sys.executable).parent)
+    for unit in UNITS.glob("*.service"):
+        text = unit.read_text().replace("/opt/canrig/.venv/bin", bin_dir).replace("/opt/canrig", str(ROOT))
+        name = unit.name.replace("@.service", "@fine_stage.service")
+        (tmp_path / name).write_text(text)
+    units = sorted(str(p) for p in tmp_path.glob("*.service"))
+    assert len(units) == 3
+    done = subprocess.run(["systemd-analyze", "verify", "--man=no", *units], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stderr.strip() == ""  # systemd only warns of unknown keys and bad values; none allowed
+    # What the daemons read: the rig's configs under the instance name.
+    emulator_unit = (tmp_path / "canrig-emulator@fine_stage.service").read_text()
+    assert f"{ROOT}/rigs/%i/emulator.toml" in emulator_unit and (RIGS / "fine_stage" / "emulator.toml").exists()
+
+
+def test_vcan_netdev_files_name_vcan0():
+    assert "Kind=vcan" in (UNITS / "vcan0.netdev").read_text()
+    assert "Name=vcan0" in (UNITS / "vcan0.network").read_text()
