@@ -18,7 +18,18 @@ import pytest
 
 from canwire.codec import BusCodec, load_dbc
 from canwire.crc8 import crc8_sae_j1850
-from daemons import ROOT, UdpBus, controller_command, env, read_json, run_pair, start_emulator, stop, wait_for_line
+from daemons import (
+    ROOT,
+    Run,
+    UdpBus,
+    controller_command,
+    env,
+    read_json,
+    run_pair,
+    start_emulator,
+    stop,
+    wait_for_line,
+)
 
 pytestmark = pytest.mark.processes
 SHORT = ("--duration", "0.4")
@@ -290,14 +301,12 @@ def test_realtime_and_lockstep_agree_when_their_delays_agree(tmp_path):
         realtime = run_pair(tmp_path / "rt", *common, "--pacing", "realtime", "--trace", str(tmp_path / "rt.csv"),
                             emulator_args=("--pacing", "realtime", "--period", str(REALTIME_PERIOD_S)),
                             controller_config=config)
-        assert realtime.returncode == 0, realtime.stderr
-        cycle_time = realtime.controller["cycle_time"]
-        incomplete = cycle_time["incomplete_feedback_cycles"] / cycle_time["cycles"]
-        if incomplete <= MAX_INCOMPLETE_FRACTION:
+        held, how = _realtime_held(realtime)
+        if held:
             break
     else:
-        pytest.skip(f"machine too loaded to hold {1 / REALTIME_PERIOD_S:.0f} Hz realtime: "
-                    f"{incomplete:.0%} of cycles incomplete in {REALTIME_ATTEMPTS} attempts")
+        pytest.skip(f"machine too loaded to hold {1 / REALTIME_PERIOD_S:.0f} Hz realtime in "
+                    f"{REALTIME_ATTEMPTS} attempts; last: {how}")
     delay = realtime.emulator["command_delay_after_sync_s"]["p50"]
     lockstep = run_pair(tmp_path / "ls", *common, "--trace", str(tmp_path / "ls.csv"),
                         emulator_args=("--period", str(REALTIME_PERIOD_S), "--command-delay", str(delay)),
@@ -313,6 +322,18 @@ def test_realtime_and_lockstep_agree_when_their_delays_agree(tmp_path):
     for signal_name in ("true_x_m", "true_theta_y"):
         matched, mismatched = _rms_difference(rt[signal_name], ls[signal_name]), _rms_difference(rt[signal_name], off[signal_name])
         assert 3 * matched < mismatched, signal_name
+
+
+def _realtime_held(run: Run) -> tuple[bool, str]:
+    """Did the machine hold the realtime rate? (A completed run with few late cycles.)"""
+    if run.controller is None:
+        raise AssertionError(f"the realtime run wrote no results: {run.stderr}")
+    if run.controller["outcome"] == "feedback_lost":
+        return False, run.controller["reason"]
+    assert run.returncode == 0, run.stderr
+    cycle_time = run.controller["cycle_time"]
+    incomplete = cycle_time["incomplete_feedback_cycles"] / cycle_time["cycles"]
+    return incomplete <= MAX_INCOMPLETE_FRACTION, f"{incomplete:.0%} of cycles incomplete"
 
 
 def _trace(path) -> dict[str, np.ndarray]:
