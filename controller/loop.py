@@ -14,10 +14,12 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
+from canwire.pacing import Pacing
 from controller.bus_io import ControllerBus, CycleFeedback
 from controller.config import ControllerConfig
 from controller.drive_master import (
     CW_DISABLE_VOLTAGE,
+    CW_ENABLE_OPERATION,
     DriveStatus,
     controlword_towards_disabled,
     controlword_towards_enabled,
@@ -28,11 +30,6 @@ from controller.drive_master import (
 log = logging.getLogger("canrig.controller")
 
 NAN = float("nan")
-
-
-class Pacing(enum.Enum):
-    REALTIME = "realtime"
-    LOCKSTEP = "lockstep"
 
 
 class Outcome(enum.Enum):
@@ -228,16 +225,12 @@ class ControlLoop:
         if self.bus.is_complete(feedback):
             held.update(self.law.update(t, self.reference(t), feedback.sensors))
         # else: hold the last command (stale feedback never reaches the law)
-        return {role: (self._controlwords_enabled(), value) for role, value in held.items()}
+        return {role: (CW_ENABLE_OPERATION, value) for role, value in held.items()}
 
     def _record(self, t: float, feedback: CycleFeedback, held: dict[str, float], fresh: bool) -> None:
         measured = {role: feedback.sensors.get(role, NAN) for role in self.config.sensors}
         true = {role: feedback.evaluation.get(role, NAN) for role in self.config.evaluation}
         self.trace.append(t, self.reference(t), measured, true, dict(held), fresh)
-
-    @staticmethod
-    def _controlwords_enabled() -> int:
-        return controlword_towards_enabled(DriveStatus.OPERATION_ENABLED, 0)
 
     # ---- one cycle -----------------------------------------------------------------
 

@@ -9,7 +9,6 @@ SYNC the rig is advanced, sampled, and every node answers. Two pacings, the same
 
 from __future__ import annotations
 
-import enum
 import logging
 import statistics
 import time
@@ -18,6 +17,7 @@ from typing import Callable
 import can
 
 from canwire.codec import BusCodec, Rx, RxError
+from canwire.pacing import Pacing
 from emulator.config import EmulatorConfig
 from emulator.drives.cia402 import Emergency
 from emulator.rig import FineStageRig, PlantSample
@@ -26,11 +26,6 @@ log = logging.getLogger("canrig.emulator")
 
 NMT_BOOT_UP = 0
 NMT_OPERATIONAL = 5
-
-
-class Pacing(enum.Enum):
-    REALTIME = "realtime"
-    LOCKSTEP = "lockstep"
 
 
 class EmulatorService:
