@@ -27,7 +27,6 @@ from canwire.daemon import (
 )
 from controller.bus_io import ControllerBus
 from controller.config import DECOUPLING_MODES, ControllerConfig, load_controller_config
-from controller.evaluation.plot import plot_step
 from controller.law import build_fine_stage_law, step_reference
 from controller.loop import ControlLoop, Outcome, Pacing, RunResult
 from controller.results import build_results, write_trace_csv
@@ -93,6 +92,8 @@ def _write_outputs(args: argparse.Namespace, config: ControllerConfig, run: RunR
     if args.trace:
         write_trace_csv(run.trace, args.trace)
     if args.plot and run.trace.t:
+        from controller.evaluation.plot import plot_step  # matplotlib only when a plot is asked for
+
         title = f"fine stage: 100 um step, {config.actuation.decoupling}, L_fx = {config.actuation.L_fx:.3f} m"
         plot_step(run.trace, title, args.plot)
     if args.json:

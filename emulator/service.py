@@ -18,7 +18,7 @@ import can
 
 from canwire.codec import BusCodec, Rx, RxError
 from canwire.pacing import Pacing
-from emulator.config import EmulatorConfig
+from emulator.config import DriveConfig, EmulatorConfig
 from emulator.drives.cia402 import Emergency
 from emulator.rig import FineStageRig, PlantSample
 
@@ -109,6 +109,9 @@ class EmulatorService:
             drive = next(d for d in self.config.drives if d.name == drive_name)
             log.warning("%s: EMCY 0x%04x (%s)", drive_name, emergency.error_code, self.rig.drives[drive_name].state.name)
             self._send_emcy(drive.emcy_message, emergency)
+            # The status PDO is also event-driven (CiA 301 transmission type 254/255), so a fault
+            # shows on the bus even when no SYNC comes any more (a dead SYNC producer).
+            self._transmit(self._drive_feedback_frame(drive))
 
     # ---- frames out ----------------------------------------------------------------
 
@@ -116,13 +119,15 @@ class EmulatorService:
         """Every node's answer to one SYNC, encoded first and then sent as one burst."""
         values = {"x_m": sample.x_m, "theta_y": sample.theta_y}
         frames = [self._counts_frame(s.message, s.signal, values[s.quantity]) for s in self.config.sensors]
-        for d in self.config.drives:
-            drive = self.rig.drives[d.name]
-            signals = {d.statusword_signal: drive.statusword(), d.actual_signal: drive.output()}
-            frames.append(self.codec.encode(d.feedback_message, signals))
+        frames += [self._drive_feedback_frame(d) for d in self.config.drives]
         frames += [self._counts_frame(t.message, t.signal, values[t.quantity]) for t in self.config.truth]
         for frame in frames:
             self._transmit(frame)
+
+    def _drive_feedback_frame(self, drive_config: DriveConfig) -> can.Message:
+        drive = self.rig.drives[drive_config.name]
+        signals = {drive_config.statusword_signal: drive.statusword(), drive_config.actual_signal: drive.output()}
+        return self.codec.encode(drive_config.feedback_message, signals)
 
     def _counts_frame(self, message: str, signal: str, value: float) -> can.Message:
         """A position as integer counts of the signal's DBC factor, clamped to its range."""

@@ -204,10 +204,15 @@ def test_command_watchdog_faults_each_drive_once_and_fault_reset_recovers(config
         assert word == SW_FAULT_REACTION, (d.name, hex(word))  # FAULT_REACTION_ACTIVE for one update
         assert fault_answer.actual(d) == 0.0
     emcy += fault_answer.emcy
-    # EMCYs go out before the cyclic frames of the same SYNC.
-    emcy_ids = {node.codec.message(d.emcy_message).frame_id for d in config.drives}
-    n_emcy = len(config.drives)
-    assert {f.arbitration_id for f in fault_answer.frames[:n_emcy]} == emcy_ids
+    # Each EMCY goes out with its drive's event-driven status frame, before the cyclic frames of
+    # the same SYNC: the fault is on the bus even if this SYNC were the last.
+    event_ids = [(node.codec.message(d.emcy_message).frame_id, node.codec.message(d.feedback_message).frame_id)
+                 for d in config.drives]
+    events = fault_answer.frames[:2 * len(config.drives)]
+    assert sorted((e.arbitration_id, f.arbitration_id) for e, f in zip(events[::2], events[1::2])) == sorted(event_ids)
+    for d, status_frame in zip(config.drives, events[1::2]):
+        status = config.db.decode_message(status_frame.arbitration_id, status_frame.data)
+        assert int(status[d.statusword_signal]) & SW_FAULT_BIT, (d.name, status)
 
     # Then FAULT, and no further EMCY however long the silence lasts.
     for _ in range(2 * w):

@@ -17,7 +17,6 @@ from typing import Callable
 
 import numpy as np
 from scipy.linalg import expm
-from scipy.signal import cont2discrete
 
 Residual = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -50,9 +49,9 @@ class ExponentialIntegrator:
             raise ValueError(f"step_s must be positive, got {step_s}")
         self.step_s = float(step_s)
         self._residual = residual
-        Phi, Gamma, _, _, _ = cont2discrete((A, B, np.eye(n), np.zeros((n, B.shape[1]))),
-                                            self.step_s, method="zoh")
-        _, P1, P2 = phi_matrices(A, self.step_s)
+        # Exact ZOH: Phi = e^{hA}, Gamma = h phi1(hA) B (what cont2discrete's "zoh" computes).
+        Phi, P1, P2 = phi_matrices(A, self.step_s)
+        Gamma = P1 @ B
         self.Phi = np.ascontiguousarray(Phi)
         self.Gamma = np.ascontiguousarray(Gamma)
         self._P1 = np.ascontiguousarray(P1)
