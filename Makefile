@@ -1,11 +1,12 @@
 # Two commands do all the set-up on a fresh machine:
 #   make run    - install into .venv, then run the fine-stage step scenario as two processes
 #   make test   - install into .venv with the test extras, then run the whole test suite
+#   make test-vcan - the integration suite on real SocketCAN (vcan0), in a VM if this kernel has none
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test install benchmark
+.PHONY: run test test-vcan install benchmark
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -19,6 +20,10 @@ run: install
 
 test: install
 	$(BIN)/python -m pytest -q
+
+# In the VM Python runs 15-35x slower: the suite takes about 10 min there; the timeout bounds a hang.
+test-vcan: install
+	scripts/with-vcan --timeout 1800 --env CANRIG_REQUIRE_VCAN=1 -- $(BIN)/python -m pytest -q -rs -m vcan --basetemp=results/vcan-tmp --junitxml=results/vcan-junit.xml
 
 benchmark: install
 	$(BIN)/python benchmarks/loop_benchmark.py

@@ -82,7 +82,7 @@ class CycleTiming:
     started: float = 0.0  # clock at the first closed-loop cycle
     incomplete_feedback: int = 0
     skipped_slots: int = 0  # realtime: SYNC slots dropped because the loop ran late
-    late_frames: int = 0  # realtime: feedback that arrived after its cycle's window
+    late_frames: int = 0  # feedback that arrived after its cycle's window (lockstep: its timeout)
     wall_s: float = 0.0
     cycles: int = 0
 
@@ -149,11 +149,15 @@ class ControlLoop:
         return RunResult(outcome, reason, self.trace, closed_loop_timing, self.emergencies, self.total_cycles)
 
     def _connect(self) -> tuple[Outcome | None, str]:
-        cycles = max(1, round(self.config.timing.startup_timeout_s / max(self.period, 0.05)))
+        # Realtime: a SYNC every slot (at least 50 ms apart) until all answer. Lockstep: each
+        # SYNC waits the whole feedback timeout, so that on a slow machine a first answer that
+        # takes long is not mistaken for the answer to the next SYNC.
+        wait_s = max(self.period, 0.05) if self.pacing is Pacing.REALTIME else self.config.timing.lockstep_feedback_timeout_s
+        cycles = max(1, round(self.config.timing.startup_timeout_s / wait_s))
         for _ in range(cycles):
             if self.should_stop():
                 return Outcome.STOPPED, "stop requested while connecting"
-            feedback = self._cycle(self._idle_commands, wait_s=max(self.period, 0.05))
+            feedback = self._cycle(self._idle_commands, wait_s=wait_s)
             if self.bus.is_complete(feedback):
                 log.info("all nodes answer SYNC; heartbeats: %s", self.bus.heartbeats)
                 return None, ""
@@ -242,7 +246,7 @@ class ControlLoop:
         if self.pacing is Pacing.REALTIME:
             deadline = self._next_deadline()
             self._sleep_until(deadline)
-            self._discard_late_frames()
+        self._discard_late_frames()
         start = self.clock()
         self.bus.send_sync()
         if self.pacing is Pacing.REALTIME:

@@ -64,12 +64,12 @@ def _cycle_time(config: ControllerConfig, pacing: Pacing, run: RunResult) -> dic
         "real_time_factor": simulated_s / timing.wall_s if timing.wall_s > 0 else None,
         "busy_s": distribution(timing.cycle_busy_s),
         "incomplete_feedback_cycles": timing.incomplete_feedback,
+        "late_frames": timing.late_frames,
     }
     if pacing is Pacing.REALTIME:
         report["sync_lateness_s"] = distribution(timing.sync_lateness_s)
         report["deadline_misses"] = timing.deadline_misses
         report["skipped_slots"] = timing.skipped_slots
-        report["late_frames"] = timing.late_frames
     return report
 
 

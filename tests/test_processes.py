@@ -12,7 +12,6 @@ import sys
 import time
 
 import can
-import numpy as np
 import cantools
 import pytest
 
@@ -20,11 +19,13 @@ from canwire.codec import BusCodec, load_dbc
 from canwire.crc8 import crc8_sae_j1850
 from daemons import (
     ROOT,
-    Run,
     UdpBus,
     controller_command,
     env,
     read_json,
+    read_trace,
+    realtime_held,
+    rms_difference,
     run_pair,
     start_emulator,
     stop,
@@ -301,7 +302,7 @@ def test_realtime_and_lockstep_agree_when_their_delays_agree(tmp_path):
         realtime = run_pair(tmp_path / "rt", *common, "--pacing", "realtime", "--trace", str(tmp_path / "rt.csv"),
                             emulator_args=("--pacing", "realtime", "--period", str(REALTIME_PERIOD_S)),
                             controller_config=config)
-        held, how = _realtime_held(realtime)
+        held, how = realtime_held(realtime, MAX_INCOMPLETE_FRACTION)
         if held:
             break
     else:
@@ -315,33 +316,10 @@ def test_realtime_and_lockstep_agree_when_their_delays_agree(tmp_path):
                     emulator_args=("--period", str(REALTIME_PERIOD_S), "--command-delay", str(delay + REALTIME_PERIOD_S)),
                     controller_config=config)
     assert lockstep.returncode == 0 and late.returncode == 0, lockstep.stderr + late.stderr
-    rt, ls, off = (_trace(tmp_path / f"{name}.csv") for name in ("rt", "ls", "late"))
+    rt, ls, off = (read_trace(tmp_path / f"{name}.csv") for name in ("rt", "ls", "late"))
     step = lockstep.controller["metrics"]["true"]
-    assert _rms_difference(rt["true_x_m"], ls["true_x_m"]) < 0.02 * 100e-6
-    assert _rms_difference(rt["true_theta_y"], ls["true_theta_y"]) < 0.25 * step["theta_y"]["peak_rad"]
+    assert rms_difference(rt["true_x_m"], ls["true_x_m"]) < 0.02 * 100e-6
+    assert rms_difference(rt["true_theta_y"], ls["true_theta_y"]) < 0.25 * step["theta_y"]["peak_rad"]
     for signal_name in ("true_x_m", "true_theta_y"):
-        matched, mismatched = _rms_difference(rt[signal_name], ls[signal_name]), _rms_difference(rt[signal_name], off[signal_name])
+        matched, mismatched = rms_difference(rt[signal_name], ls[signal_name]), rms_difference(rt[signal_name], off[signal_name])
         assert 3 * matched < mismatched, signal_name
-
-
-def _realtime_held(run: Run) -> tuple[bool, str]:
-    """Did the machine hold the realtime rate? (A completed run with few late cycles.)"""
-    if run.controller is None:
-        raise AssertionError(f"the realtime run wrote no results: {run.stderr}")
-    if run.controller["outcome"] == "feedback_lost":
-        return False, run.controller["reason"]
-    assert run.returncode == 0, run.stderr
-    cycle_time = run.controller["cycle_time"]
-    incomplete = cycle_time["incomplete_feedback_cycles"] / cycle_time["cycles"]
-    return incomplete <= MAX_INCOMPLETE_FRACTION, f"{incomplete:.0%} of cycles incomplete"
-
-
-def _trace(path) -> dict[str, np.ndarray]:
-    table = np.genfromtxt(path, delimiter=",", names=True)
-    return {name: table[name] for name in table.dtype.names}
-
-
-def _rms_difference(a: np.ndarray, b: np.ndarray) -> float:
-    both = np.isfinite(a) & np.isfinite(b)
-    assert both.sum() > 0.9 * len(a)
-    return float(np.sqrt(np.mean((a[both] - b[both]) ** 2)))

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from canwire.systemd import SystemdNotifier
-from daemons import ROOT, RIGS, UdpBus, env, stop, wait_for_line
+from daemons import ROOT, RIGS, UdpBus, env, stop
 
 UNITS = ROOT / "systemd"
 
