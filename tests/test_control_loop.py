@@ -15,6 +15,7 @@ import copy
 import dataclasses
 import math
 import threading
+import time
 import uuid
 from pathlib import Path
 from typing import Callable
@@ -261,6 +262,27 @@ def test_true_and_measured_x_are_the_same_sample(make_rig) -> None:
     assert max(true) > 50e-6
     # The sensor quantises to 1 nm, the truth to 0.1 nm: the same sample agrees within 1 nm.
     assert max(abs(m - t) for m, t in zip(measured, true)) <= 1e-9
+
+
+def test_a_slow_first_answer_is_waited_for_in_lockstep(make_rig, controller_config) -> None:
+    """Regression: the connect phase waited 50 ms per SYNC, so on a slow machine (the CI's VM)
+    the first answer was taken for the second SYNC's and the run stayed one answer behind."""
+    clean = make_rig().run()
+    slow_start = threading.Event()
+
+    def answer_the_first_sync_late(_service: EmulatorService) -> bool:
+        if not slow_start.is_set():
+            slow_start.set()
+            time.sleep(0.2)  # longer than the old 50 ms, within the 0.5 s lockstep timeout
+        return False
+
+    rig = make_rig(emulator_hook=answer_the_first_sync_late)
+    run = rig.run()
+    rig.stop_emulator()
+    assert run.outcome is Outcome.COMPLETED, run.reason
+    assert rig.service.sync_count == rig.sync_frames()
+    assert run.trace.true == clean.trace.true  # the same run, SYNC for SYNC
+    assert run.timing.late_frames == 0
 
 
 # ---- stale feedback -----------------------------------------------------------------------------
