@@ -123,9 +123,10 @@ class Candump:
 
 
 def read_capture(path: Path) -> list[CapturedFrame]:
-    """The frames of a `candump -L` log, without the probe frames."""
+    """The frames of a `candump -L` log, without the probe frames (and without a last line
+    that candump may still be writing)."""
     frames = []
-    for line in path.read_text().splitlines():
+    for line in path.read_text().split("\n")[:-1]:
         match = CANDUMP_LINE.match(line.strip())
         assert match, f"not a candump -L line: {line!r}"
         frame = CapturedFrame(float(match[1]), int(match[3], 16), bytes.fromhex(match[4]), line.strip())
