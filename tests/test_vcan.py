@@ -394,9 +394,10 @@ def realtime(tmp_path_factory) -> CapturedRun:
     held, how = realtime_held(captured.run, MAX_INCOMPLETE_FRACTION)
     if not held:
         timing = captured.run.controller["cycle_time"]
+        lateness = timing.get("sync_lateness_s") or {"p50": float("nan")}  # none if no closed-loop cycle ran
         pytest.skip(f"this machine does not hold {1 / _realtime_period_s():.0f} Hz realtime on {CHANNEL}: {how}; "
-                    f"SYNC lateness p50 {1e3 * timing['sync_lateness_s']['p50']:.1f} ms, "
-                    f"{timing['deadline_misses']} deadline misses in {timing['cycles']} cycles")
+                    f"SYNC lateness p50 {1e3 * lateness['p50']:.1f} ms, "
+                    f"{timing.get('deadline_misses')} deadline misses in {timing['cycles']} cycles")
     return captured
 
 
