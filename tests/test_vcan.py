@@ -19,7 +19,6 @@ import signal
 import subprocess
 import sys
 import time
-import tomllib
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +27,7 @@ import can
 import cantools
 import pytest
 
+from canwire.config import load_toml
 from canwire.crc8 import crc8_sae_j1850
 from daemons import (
     EMULATOR_READY,
@@ -72,16 +72,8 @@ PROBE_ID, PROBE_DATA = 0x7FF, "CAFE"  # an ID no DBC here uses: marks the captur
 
 
 def _rig_toml(rig: str, daemon: str) -> dict:
-    """A rig config as TOML, with what it extends underneath (one level is all we use)."""
-    path = RIGS / rig / f"{daemon}.toml"
-    table = tomllib.loads(path.read_text())
-    base = table.pop("extends", None)
-    if base is None:
-        return table
-    merged = tomllib.loads((path.parent / base).read_text())
-    for key, value in table.items():
-        merged[key] = {**merged[key], **value} if isinstance(value, dict) and key in merged else value
-    return merged
+    """A rig config's values, with what it `extends` underneath (the daemons' own reader)."""
+    return load_toml(RIGS / rig / f"{daemon}.toml").values
 
 
 # ---- the capture --------------------------------------------------------------------------------
