@@ -28,10 +28,14 @@ class FineStageLaw:
         self.pid_theta.reset()
 
     def update(self, t: float, references: dict[str, float], measurements: dict[str, float]) -> dict[str, float]:
+        f_x1, f_x2, tau_cmd = self.decoupler.apply(*self.efforts(t, references, measurements))
+        return {"f_x1": f_x1, "f_x2": f_x2, "tau_y": tau_cmd}
+
+    def efforts(self, t: float, references: dict[str, float], measurements: dict[str, float]) -> tuple[float, float]:
+        """The PIDs' (f_x, tau_y) before decoupling (identification adds its excitation here)."""
         f_x = self.pid_x.update(t, references["x_m"] - measurements["x_m"])
         tau_y = self.pid_theta.update(t, references["theta_y"] - measurements["theta_y"])
-        f_x1, f_x2, tau_cmd = self.decoupler.apply(f_x, tau_y)
-        return {"f_x1": f_x1, "f_x2": f_x2, "tau_y": tau_cmd}
+        return f_x, tau_y
 
 
 def design_gains(config: ControllerConfig) -> tuple[PidGains, PidGains]:

@@ -108,6 +108,7 @@ class ControlLoop:
         should_stop: Callable[[], bool] = lambda: False,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
+        progress: Callable[[float, float], None] | None = None,
     ):
         self.config = config
         self.bus = bus
@@ -117,6 +118,7 @@ class ControlLoop:
         self.should_stop = should_stop
         self.clock = clock
         self.sleep = sleep
+        self.progress = progress  # called (t, duration) after each closed-loop cycle, for long runs
         self.period = config.timing.period_s
         self.trace = Trace()
         self.timing = CycleTiming()
@@ -194,6 +196,8 @@ class ControlLoop:
             faulted = [r for r, s in self._statuses.items() if s in (DriveStatus.FAULT, DriveStatus.FAULT_REACTION_ACTIVE)]
             if faulted:
                 return Outcome.DRIVE_FAULT, f"drive fault on {', '.join(faulted)}"
+            if self.progress is not None:
+                self.progress(t, self.config.scenario.duration_s)
         return Outcome.COMPLETED, f"{n_cycles} closed-loop cycles"
 
     def _disable(self, max_cycles: int, wait_s: float | None = None, blind: bool = False) -> None:

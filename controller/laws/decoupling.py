@@ -122,6 +122,11 @@ class Decoupler:
         f_x1, f_x2 = distribute_thrust(f_x, self.a)
         return f_x1, f_x2, tau_y + self.k21 * f_x
 
+    def efforts(self, f_x1: float, f_x2: float, tau_cmd: float) -> tuple[float, float]:
+        """The inverse of `apply`: the (f_x, tau_y) that the drive setpoints amount to."""
+        f_x = f_x1 + f_x2
+        return f_x, tau_cmd - self.k21 * f_x
+
 
 def _num(cfg: Mapping[str, object], key: str) -> float:
     value = cfg[key]

@@ -1,0 +1,48 @@
+"""The fine stage's fidelity case: G(s) of paper 000, eqs (15)-(19), as the 1 kHz loop sees it.
+
+The continuous G(s) at the virtual actuation point L_fx is discretised exactly with a
+zero-order hold at the loop period, with the loop delay D (the emulator applies each command
+D after the SYNC whose measurement it answers) as an input delay, and evaluated at
+z = e^{j w T}:  G_d(z) = C (zI - A_d)^{-1} (B_late + B_early z^{-1}) z^{-n}, D = n T + d.
+Tolerance: issue 4, 1 dB and 5 degrees from 1 Hz to 100 Hz.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from controller.analysis.margins import coupled_state_space, discretize_with_delay
+from controller.config import ControllerConfig
+from controller.fidelity import FidelityCase, Tolerance, register
+from controller.identification.config import INPUTS, OUTPUTS
+from controller.models.fine_stage import FineStageModelParams
+
+TOLERANCE = Tolerance(max_db=1.0, max_deg=5.0, f_min_hz=1.0, f_max_hz=100.0)
+
+
+def sampled_response(
+    p: FineStageModelParams, L_fx: float, period_s: float, delay_s: float, freqs_hz: np.ndarray
+) -> np.ndarray:
+    """G_d(e^{j w T}) of shape (n_f, 2, 2): rows (x_m, theta_y), columns (f_x, tau_y)."""
+    A, B, C = coupled_state_space(p, L_fx)
+    Ad, B_late, B_early, n = discretize_with_delay(A, B, period_s, delay_s)
+    z = np.exp(2j * np.pi * np.asarray(freqs_hz, dtype=float) * period_s)
+    eye = np.eye(Ad.shape[0])
+    out = np.empty((z.size, C.shape[0], B.shape[1]), dtype=complex)
+    for k, zk in enumerate(z):
+        out[k] = C @ np.linalg.solve(zk * eye - Ad, B_late + B_early / zk) * zk ** (-n)
+    return out
+
+
+def fine_stage_case(config: ControllerConfig, L_fx: float) -> FidelityCase:
+    period, delay = config.timing.period_s, config.timing.analysis_loop_delay_s
+    return FidelityCase(
+        name=f"paper 000 eqs (15)-(19), ZOH at {period * 1e3:g} ms, loop delay {delay * 1e3:g} ms, L_fx = {L_fx:g} m",
+        inputs=INPUTS,
+        outputs=OUTPUTS,
+        tolerance=TOLERANCE,
+        response=lambda f: sampled_response(config.model, L_fx, period, delay, f),
+    )
+
+
+register("fine_stage", fine_stage_case)

@@ -1,0 +1,89 @@
+"""The identification experiment's config: an [identification] table beside the controller's rig config."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from canwire.config import ConfigError, Section, load_toml
+from controller.config import ControllerConfig
+from controller.identification.excitation import Multisine, log_frequency_grid
+
+INPUTS = ("f_x", "tau_y")  # the plant inputs of G(s): total x force, pitch torque
+OUTPUTS = ("x_m", "theta_y")
+
+
+@dataclass(frozen=True)
+class IdentificationConfig:
+    closed_loop: bool  # excite around the stabilising PIDs (indirect method) or open loop
+    multisine_period_s: float
+    settle_periods: int  # discarded: the transient from rest
+    periods: int  # analysed, averaged by Welch (>= 2 for a coherence)
+    freqs_hz: np.ndarray
+    amplitudes: dict[str, float]  # per multisine line, per plant input
+    L_fx: tuple[float, ...]  # virtual actuation points to identify
+    fidelity: str  # the registered model to compare with (controller/fidelity)
+
+    def excitation(self, input_: str) -> Multisine:
+        return Multisine(self.freqs_hz, self.amplitudes[input_], self.multisine_period_s)
+
+    @property
+    def experiment_s(self) -> float:
+        return (self.settle_periods + self.periods) * self.multisine_period_s
+
+
+def load_identification_config(path: str | Path, controller: ControllerConfig, **overrides: object) -> IdentificationConfig:
+    """Read [identification]; overrides (periods, settle_periods, L_fx, closed_loop) replace keys."""
+    s = load_toml(path).section("identification")
+    period = controller.timing.period_s
+    multisine_period = s.positive("multisine_period_s")
+    if abs(multisine_period / period - round(multisine_period / period)) > 1e-9:
+        raise s.error("multisine_period_s", f"must be a whole number of loop periods ({period} s), got {multisine_period}")
+    f_max = s.positive("f_max_hz")
+    if f_max >= 0.5 / period:
+        raise s.error("f_max_hz", f"must be below the Nyquist frequency {0.5 / period} Hz, got {f_max}")
+    freqs = log_frequency_grid(s.positive("f_min_hz"), f_max, s.positive("lines_per_decade", int), 1.0 / multisine_period)
+    config = IdentificationConfig(
+        closed_loop=_override(overrides, "closed_loop", lambda: s.get("closed_loop", bool)),
+        multisine_period_s=multisine_period,
+        settle_periods=_override(overrides, "settle_periods", lambda: s.positive("settle_periods", int)),
+        periods=_override(overrides, "periods", lambda: s.positive("periods", int)),
+        freqs_hz=freqs,
+        amplitudes={name: s.section("amplitude").positive(name) for name in INPUTS},
+        L_fx=tuple(_override(overrides, "L_fx", lambda: _float_list(s, "L_fx"))),
+        fidelity=s.get("fidelity", str),
+    )
+    if config.periods < 2:
+        raise s.error("periods", f"must be at least 2 (coherence needs averaging), got {config.periods}")
+    _check_limits(s, config, controller)
+    return config
+
+
+def _override(overrides: dict, key: str, read):
+    value = overrides.get(key)
+    return read() if value is None else value
+
+
+def _float_list(s: Section, key: str) -> list[float]:
+    values = s.get(key, list)
+    if not values or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+        raise s.error(key, f"expected a non-empty list of numbers, got {values!r}")
+    return [float(v) for v in values]
+
+
+def _check_limits(s: Section, config: IdentificationConfig, controller: ControllerConfig) -> None:
+    """The multisine's peak must fit the command limits, or the drives clip and the estimate lies."""
+    period = controller.timing.period_s
+    limits = {"f_x": controller.loop_x.limit, "tau_y": controller.loop_theta.limit}
+    for name in INPUTS:
+        peak = config.excitation(name).peak(period)
+        if peak > limits[name]:
+            raise s.error(
+                f"amplitude.{name}",
+                f"multisine peak {peak:.4g} over {config.freqs_hz.size} lines exceeds the command limit {limits[name]}",
+            )
+    if not math.isfinite(config.experiment_s):
+        raise ConfigError(f"{s.path}: identification: experiment length is not finite")

@@ -1,0 +1,53 @@
+"""Periodic multisine excitation: one period holds every line of the frequency grid.
+
+Why a multisine rather than stepped sines: with an integer number of periods in the
+analysis window every excited line falls exactly on a DFT bin, so there is no leakage and
+no window to choose, and all lines are measured at once (a stepped sine needs a settling
+transient per frequency). Schroeder's phases keep the crest factor low, so the peak
+command stays within the drive limits for a given amplitude per line.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def log_frequency_grid(f_min_hz: float, f_max_hz: float, lines_per_decade: int, resolution_hz: float) -> np.ndarray:
+    """Log-spaced frequencies rounded to multiples of the resolution (1 / multisine period), unique."""
+    if not 0 < f_min_hz < f_max_hz:
+        raise ValueError(f"frequency grid needs 0 < f_min < f_max, got {f_min_hz}, {f_max_hz}")
+    decades = math.log10(f_max_hz / f_min_hz)
+    raw = np.logspace(math.log10(f_min_hz), math.log10(f_max_hz), max(2, round(decades * lines_per_decade) + 1))
+    bins = np.unique(np.maximum(np.round(raw / resolution_hz), 1.0))
+    return bins * resolution_hz
+
+
+def schroeder_phases(n_lines: int) -> np.ndarray:
+    """Schroeder's phases for equal-amplitude lines: phi_k = -pi k (k - 1) / n."""
+    k = np.arange(1, n_lines + 1)
+    return -math.pi * k * (k - 1) / n_lines
+
+
+@dataclass(frozen=True)
+class Multisine:
+    """u(t) = sum_k amplitude sin(2 pi f_k t + phi_k), periodic with period_s."""
+
+    freqs_hz: np.ndarray
+    amplitude: float  # per line, in the input's SI unit
+    period_s: float
+
+    @property
+    def phases(self) -> np.ndarray:
+        return schroeder_phases(self.freqs_hz.size)
+
+    def __call__(self, t: float) -> float:
+        return float(self.amplitude * np.sum(np.sin(2.0 * math.pi * self.freqs_hz * t + self.phases)))
+
+    def peak(self, sample_period_s: float) -> float:
+        """The largest |u| over one period at the loop's sampling instants."""
+        t = np.arange(round(self.period_s / sample_period_s)) * sample_period_s
+        u = self.amplitude * np.sin(2.0 * math.pi * np.outer(t, self.freqs_hz) + self.phases).sum(axis=1)
+        return float(np.max(np.abs(u)))

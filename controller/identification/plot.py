@@ -1,0 +1,80 @@
+"""Bode plots of an identification (measured points over the model's curve), and Fig. 13 of paper 000."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")  # daemons and CI have no display
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from controller.identification.report import mag_db, phase_deg  # noqa: E402
+
+DENSE_POINTS = 400
+
+
+def _dense(freqs_hz: Sequence[float]) -> np.ndarray:
+    return np.logspace(np.log10(min(freqs_hz)), np.log10(max(freqs_hz)), DENSE_POINTS)
+
+
+def plot_bode(entry: dict, model: Callable[[np.ndarray], np.ndarray], title: str, path: str | Path) -> None:
+    """A 2x2 grid of pairs, each magnitude over phase: identified points, model line."""
+    table = entry["frequency_response"]
+    f = np.asarray(table["freqs_hz"])
+    dense = _dense(f)
+    G = model(dense)
+    pairs = list(table["pairs"].items())
+    fig, axes = plt.subplots(4, 2, sharex=True, figsize=(11, 10))
+    for n, (name, data) in enumerate(pairs):
+        i, j = divmod(n, 2)
+        ax_m, ax_p = axes[2 * i, j], axes[2 * i + 1, j]
+        ax_m.semilogx(dense, mag_db(G[:, i, j]), "k-", lw=1, label="model (ZOH + delay)")
+        ax_m.semilogx(f, data["mag_db"], "o", ms=3, label="identified")
+        ax_p.semilogx(dense, phase_deg(G[:, i, j]), "k-", lw=1)
+        ax_p.semilogx(f, data["phase_deg"], "o", ms=3)
+        ax_m.set_title(name)
+        ax_m.set_ylabel("dB")
+        ax_p.set_ylabel("deg")
+        ax_p.set_ylim(-185, 185)
+        for ax in (ax_m, ax_p):
+            ax.grid(True, which="both", alpha=0.3)
+    axes[0, 0].legend(loc="lower left", fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("frequency [Hz]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def plot_fig13(entries: list[dict], models: dict[float, Callable[[np.ndarray], np.ndarray]], path: str | Path) -> None:
+    """g21 = theta_y / f_x for several L_fx (paper 000, Fig. 13): identified points, model lines."""
+    fig, (ax_m, ax_p) = plt.subplots(2, 1, sharex=True, figsize=(8, 7))
+    for entry in entries:
+        L_fx = entry["L_fx"]
+        table = entry["frequency_response"]
+        f = np.asarray(table["freqs_hz"])
+        data = table["pairs"]["theta_y/f_x"]
+        dense = _dense(f)
+        g21 = models[L_fx](dense)[:, 1, 0]
+        (line,) = ax_m.semilogx(dense, mag_db(g21), lw=1, label=f"L_fx = {L_fx:g} m")
+        ax_m.semilogx(f, data["mag_db"], "o", ms=3, color=line.get_color())
+        ax_p.semilogx(dense, phase_deg(g21), lw=1, color=line.get_color())
+        ax_p.semilogx(f, data["phase_deg"], "o", ms=3, color=line.get_color())
+    ax_m.set_ylabel("|g21| [dB rad/N]")
+    ax_p.set_ylabel("phase [deg]")
+    ax_p.set_xlabel("frequency [Hz]")
+    ax_m.legend(fontsize=8)
+    for ax in (ax_m, ax_p):
+        ax.grid(True, which="both", alpha=0.3)
+    fig.suptitle("g21 through the bus (points) and eqs (15)-(19) with ZOH and delay (lines): paper 000 Fig. 13")
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def _save(fig: plt.Figure, path: str | Path) -> None:
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

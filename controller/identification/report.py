@@ -1,0 +1,63 @@
+"""An identification's data as JSON and CSV: per pair magnitude, phase, coherence, and the model."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from controller.fidelity import FidelityCase, compare
+from controller.identification.estimate import FrequencyResponse
+
+
+def pair_name(output: str, input_: str) -> str:
+    return f"{output}/{input_}"
+
+
+def mag_db(values: np.ndarray) -> np.ndarray:
+    return 20.0 * np.log10(np.abs(values))
+
+
+def phase_deg(values: np.ndarray) -> np.ndarray:
+    return np.degrees(np.angle(values))
+
+
+def response_table(fr: FrequencyResponse, case: FidelityCase) -> dict:
+    """Measured and model Bode data per pair, at the identified lines."""
+    model = case.response(fr.freqs_hz)
+    pairs = {}
+    for i, out in enumerate(fr.outputs):
+        for j, inp in enumerate(fr.inputs):
+            pairs[pair_name(out, inp)] = {
+                "mag_db": mag_db(fr.G[:, i, j]).tolist(),
+                "phase_deg": phase_deg(fr.G[:, i, j]).tolist(),
+                "coherence": fr.coherence[:, i, j].tolist(),
+                "model_mag_db": mag_db(model[:, i, j]).tolist(),
+                "model_phase_deg": phase_deg(model[:, i, j]).tolist(),
+            }
+    return {"freqs_hz": fr.freqs_hz.tolist(), "pairs": pairs}
+
+
+def summary(L_fx: float, fr: FrequencyResponse, case: FidelityCase, gaps_filled: int) -> dict:
+    return {
+        "L_fx": L_fx,
+        "frequency_response": response_table(fr, case),
+        "fidelity": compare(fr, case),
+        "missing_samples_interpolated": gaps_filled,
+    }
+
+
+def write_csv(entry: dict, path: str | Path) -> None:
+    """One row per frequency; per pair: magnitude [dB], phase [deg], coherence, model magnitude and phase."""
+    table = entry["frequency_response"]
+    columns = [("f_hz", table["freqs_hz"])]
+    for pair, data in table["pairs"].items():
+        tag = pair.replace("/", "_per_")
+        columns += [(f"{tag}_{key}", data[key]) for key in ("mag_db", "phase_deg", "coherence", "model_mag_db", "model_phase_deg")]
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(name for name, _ in columns)
+        writer.writerows(zip(*(values for _, values in columns)))

@@ -1,0 +1,75 @@
+"""canrig-identify: identify the emulated rig through the bus, emulator and controller as two processes.
+
+Starts the emulator daemon on a bus of its own (a fresh udp_multicast group and port unless
+told otherwise), runs canrig-identify-controller against it (every option after the
+launcher's own goes to it), stops the emulator with SIGTERM, and exits with the
+controller's status. It imports neither side.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from canwire.bus import fresh_udp_bus
+from launcher.step import EMULATOR_STOP_TIMEOUT_S, RIG_DIR, _env
+
+READY_TIMEOUT_S = 120.0  # a slow machine is slow to import numpy, scipy and cantools
+EMULATOR_READY = "emulating"  # the emulator's log line once its bus is open
+
+
+def wait_until_ready(log_path: Path, emulator: subprocess.Popen) -> None:
+    """The controller starts once the emulator listens, so that no SYNC goes unheard."""
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while time.monotonic() < deadline and emulator.poll() is None:
+        if EMULATOR_READY in log_path.read_text():
+            return
+        time.sleep(0.05)
+    raise SystemExit(f"canrig-identify: the emulator did not start (status {emulator.poll()}); see {log_path}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="canrig-identify", description=__doc__.splitlines()[0],
+                                     epilog="Other options go to canrig-identify-controller (see its --help).")
+    parser.add_argument("--out", default="results/identify", help="directory for data, plots and logs")
+    parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument("--period", type=float, help="control period in s (both daemons)")
+    parser.add_argument("--command-delay", type=float, help="lockstep: emulator's command delay after SYNC, s")
+    parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
+    parser.add_argument("--config", default=str(RIG_DIR / "identify.toml"), help="identification config")
+    parser.add_argument("-i", "--interface", default="udp_multicast")
+    parser.add_argument("-c", "--channel", help="bus channel (default: a fresh multicast group and port)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args, passthrough = build_parser().parse_known_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    bus = ["--interface", args.interface] + (["--channel", args.channel] if args.channel else [])
+    if args.interface == "udp_multicast" and not args.channel:
+        group, port = fresh_udp_bus()
+        bus += ["--channel", group, "--port", str(port)]
+    common = ["--pacing", args.pacing] + (["--period", str(args.period)] if args.period else [])
+    emulator_cmd = [sys.executable, "-m", "emulator", "--config", args.emulator_config, *bus, *common,
+                    "--results", str(out / "emulator.json")]
+    if args.command_delay is not None:
+        emulator_cmd += ["--command-delay", str(args.command_delay)]
+    controller_cmd = [sys.executable, "-m", "controller.identify_cli", "--config", args.config, *bus, *common,
+                      "--out", str(out), *passthrough]
+    with open(out / "emulator.log", "w") as emulator_log:
+        emulator = subprocess.Popen(emulator_cmd, stderr=emulator_log, env=_env())
+        try:
+            wait_until_ready(out / "emulator.log", emulator)
+            controller = subprocess.run(controller_cmd, env=_env())
+        finally:
+            emulator.terminate()
+            emulator.wait(timeout=EMULATOR_STOP_TIMEOUT_S)
+    return controller.returncode
+
+
+if __name__ == "__main__":
+    sys.exit(main())
