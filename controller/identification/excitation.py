@@ -16,11 +16,12 @@ import numpy as np
 
 
 def log_frequency_grid(f_min_hz: float, f_max_hz: float, lines_per_decade: int, resolution_hz: float) -> np.ndarray:
-    """Log-spaced frequencies rounded to multiples of the resolution (1 / multisine period), unique."""
+    """f_min 10^(k / lines_per_decade) up to f_max (so whole decades of f_min are on it), and f_max,
+    rounded to multiples of the resolution (1 / multisine period), unique."""
     if not 0 < f_min_hz < f_max_hz:
         raise ValueError(f"frequency grid needs 0 < f_min < f_max, got {f_min_hz}, {f_max_hz}")
-    decades = math.log10(f_max_hz / f_min_hz)
-    raw = np.logspace(math.log10(f_min_hz), math.log10(f_max_hz), max(2, round(decades * lines_per_decade) + 1))
+    steps = math.floor(math.log10(f_max_hz / f_min_hz) * lines_per_decade + 1e-9)
+    raw = np.append(f_min_hz * 10.0 ** (np.arange(steps + 1) / lines_per_decade), f_max_hz)
     bins = np.unique(np.maximum(np.round(raw / resolution_hz), 1.0))
     return bins * resolution_hz
 

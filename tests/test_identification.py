@@ -1,0 +1,236 @@
+"""Identification: multisine, the joint input-output estimate, the fidelity check, its config."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from canwire.config import ConfigError
+from controller import identify_cli
+from controller.analysis.margins import coupled_state_space, discretize_with_delay
+from controller.config import load_controller_config
+from controller.fidelity import FidelityCase, Tolerance, compare, fidelity_case, known_cases
+from controller.fidelity.fine_stage import TOLERANCE, sampled_response
+from controller.identification.config import INPUTS, OUTPUTS, load_identification_config
+from controller.identification.estimate import (
+    Experiment,
+    FrequencyResponse,
+    estimate_frequency_response,
+    fill_gaps,
+)
+from controller.identification.excitation import Multisine, log_frequency_grid
+from controller.identification.law import EXCITE, IdentificationLaw, excitation_reference
+from controller.identification.run import config_at, stabiliser
+from controller.law import build_decoupler
+
+ROOT = Path(__file__).resolve().parents[1]
+IDENTIFY_TOML = ROOT / "rigs" / "fine_stage" / "identify.toml"
+T = 0.001
+N = 1000  # samples per multisine period (1 s)
+
+
+@pytest.fixture(scope="module")
+def controller_config():
+    return load_controller_config(IDENTIFY_TOML)
+
+
+@pytest.fixture(scope="module")
+def ident(controller_config):
+    return load_identification_config(IDENTIFY_TOML, controller_config)
+
+
+# ---- excitation ------------------------------------------------------------------------
+
+
+def test_frequency_grid_is_on_bins_unique_and_holds_the_decades():
+    f = log_frequency_grid(1.0, 200.0, 12, 1.0)
+    assert np.all(np.diff(f) > 0) and np.allclose(f, np.round(f))
+    assert {1.0, 10.0, 100.0} <= set(f.tolist()) and f[-1] == 200.0
+
+
+def test_multisine_is_periodic_and_its_peak_is_what_it_reports():
+    m = Multisine(log_frequency_grid(1.0, 200.0, 12, 1.0), 1.0, 1.0)
+    t = np.arange(N) * T
+    u = np.array([m(tk) for tk in t])
+    assert np.allclose(u, [m(tk + 1.0) for tk in t], atol=1e-9)
+    assert m.peak(T) == pytest.approx(np.max(np.abs(u)))
+    assert m.peak(T) < m.freqs_hz.size  # Schroeder phases: well below the in-phase worst case
+
+
+# ---- estimation on a simulated sampled plant ---------------------------------------------
+
+
+def simulate(p, L_fx, excitation_of, feedback_gain=None, n_samples=4 * N):
+    """x[k+1] = Ad x[k] + B u[k-1], y = C x (a one-period loop delay); u = -K y + e if K is given."""
+    A, B, C = coupled_state_space(p, L_fx)
+    Ad, B_late, _, n_delay = discretize_with_delay(A, B, T, T)
+    assert n_delay == 1
+    x = np.zeros(A.shape[0])
+    u_prev = np.zeros(2)
+    ys, us, es = [], [], []
+    for k in range(n_samples):
+        y = C @ x
+        e = excitation_of(k * T)
+        u = e if feedback_gain is None else e - feedback_gain @ y
+        x = Ad @ x + B_late @ u_prev
+        u_prev = u
+        ys.append(y), us.append(u), es.append(e)
+    return np.array(ys), np.array(us), np.array(es)
+
+
+def experiments_from(p, L_fx, freqs, feedback_gain=None, settle=N):
+    experiments = []
+    for j, name in enumerate(INPUTS):
+        m = Multisine(freqs, (1.0, 0.05)[j], 1.0)
+        y, u, e = simulate(p, L_fx, lambda t: np.eye(2)[j] * m(t), feedback_gain)
+        w = slice(settle, None)
+        experiments.append(Experiment(name, e[w, j], {n: u[w, i] for i, n in enumerate(INPUTS)},
+                                      {n: y[w, i] for i, n in enumerate(OUTPUTS)}))
+    return experiments
+
+
+@pytest.mark.parametrize("L_fx", [0.0, 0.051])
+def test_open_loop_estimate_equals_the_sampled_model(controller_config, L_fx):
+    freqs = log_frequency_grid(1.0, 200.0, 6, 1.0)
+    fr = estimate_frequency_response(experiments_from(controller_config.model, L_fx, freqs), freqs, T, N)
+    expected = sampled_response(controller_config.model, L_fx, T, T, freqs)
+    assert np.max(np.abs(fr.G / expected - 1)) < 2e-3  # only the settle transient's remainder
+    assert np.all(fr.coherence > 0.999)
+
+
+def test_closed_loop_indirect_estimate_is_right_where_the_naive_one_is_not(controller_config):
+    """Around a stabilising loop, u2 moves during experiment 1: S_yu1 / S_u1u1 is biased, T_ye T_ue^-1 is not."""
+    p, L_fx = controller_config.model, 0.051
+    freqs = log_frequency_grid(1.0, 100.0, 6, 1.0)
+    K = np.diag([3000.0, 300.0])  # proportional loops on x and theta_y, stable with the delay
+    experiments = experiments_from(p, L_fx, freqs, feedback_gain=K, settle=2 * N)
+    fr = estimate_frequency_response(experiments, freqs, T, N)
+    expected = sampled_response(p, L_fx, T, T, freqs)
+    assert np.max(np.abs(20 * np.log10(np.abs(fr.G / expected)))) < 0.05
+    # the naive SISO ratio for g21 from the f_x experiment
+    x1 = experiments[0]
+    naive = estimate_frequency_response(
+        [Experiment("f_x", x1.inputs["f_x"], {"f_x": x1.inputs["f_x"]}, {"theta_y": x1.outputs["theta_y"]})],
+        freqs, T, N,
+    ).G[:, 0, 0]
+    assert np.max(np.abs(20 * np.log10(np.abs(naive / expected[:, 1, 0])))) > 3.0
+
+
+def test_fill_gaps_interpolates_and_counts():
+    filled, n = fill_gaps(np.array([0.0, np.nan, 2.0, np.nan, np.nan, 5.0]))
+    assert n == 3 and np.allclose(filled, [0, 1, 2, 3, 4, 5])
+    with pytest.raises(ValueError):
+        fill_gaps(np.array([np.nan, np.nan]))
+
+
+# ---- the fidelity check -------------------------------------------------------------------
+
+
+def as_response(freqs, G) -> FrequencyResponse:
+    return FrequencyResponse(freqs, INPUTS, OUTPUTS, G, np.ones(G.shape))
+
+
+def test_fine_stage_is_registered_with_the_issue_tolerance(controller_config):
+    assert "fine_stage" in known_cases()
+    case = fidelity_case("fine_stage", controller_config, 0.0)
+    assert case.tolerance == Tolerance(max_db=1.0, max_deg=5.0, f_min_hz=1.0, f_max_hz=100.0) == TOLERANCE
+    with pytest.raises(ValueError, match="unknown fidelity model"):
+        fidelity_case("xy_table_nonexistent", controller_config, 0.0)
+
+
+def test_compare_passes_the_model_itself_and_fails_a_missing_delay_or_a_gain_error(controller_config):
+    freqs = np.array([1.0, 10.0, 100.0, 300.0])
+    case = fidelity_case("fine_stage", controller_config, 0.051)
+    exact = compare(as_response(freqs, case.response(freqs)), case)
+    assert exact["passed"] and all(p["max_abs_db"] < 1e-9 for p in exact["pairs"].values())
+    no_delay = sampled_response(controller_config.model, 0.051, T, 0.0, freqs)
+    report = compare(as_response(freqs, no_delay), case)
+    assert not report["passed"] and report["pairs"]["theta_y/tau_y"]["at_hz_deg"] == 100.0
+    assert report["pairs"]["theta_y/tau_y"]["max_abs_deg"] == pytest.approx(36.0, abs=0.5)  # w T at 100 Hz
+    louder = compare(as_response(freqs, case.response(freqs) * 10 ** (1.2 / 20)), case)
+    assert not louder["passed"] and louder["pairs"]["x_m/f_x"]["max_abs_db"] == pytest.approx(1.2)
+    # 300 Hz lies outside the 1-100 Hz band: a wrong value there does not count
+    off_band = case.response(freqs)
+    off_band[3] *= 10
+    assert compare(as_response(freqs, off_band), case)["passed"]
+
+
+# ---- the law -----------------------------------------------------------------------------
+
+
+def test_open_loop_law_sends_the_decoupled_excitation(controller_config, ident):
+    cfg = config_at(controller_config, ident, 0.051)
+    decoupler = build_decoupler(cfg)
+    law = IdentificationLaw(decoupler)
+    ref = excitation_reference("f_x", ident.excitation("f_x"))
+    out = law.update(0.013, ref(0.013), {"x_m": 1e-3, "theta_y": 1e-3})  # measurements ignored
+    f_x = ident.excitation("f_x")(0.013)
+    assert ref(0.013)[EXCITE["tau_y"]] == 0.0
+    assert decoupler.efforts(out["f_x1"], out["f_x2"], out["tau_y"]) == pytest.approx((f_x, 0.0))
+    assert out["f_x1"] == pytest.approx(decoupler.a * f_x)
+
+
+def test_closed_loop_law_adds_the_excitation_to_the_pids(controller_config, ident):
+    cfg = config_at(controller_config, ident, 0.0)
+    decoupler = replace(build_decoupler(cfg))
+    with_pid = IdentificationLaw(decoupler, stabiliser(cfg, decoupler))
+    pid_only = stabiliser(cfg, decoupler)
+    meas = {"x_m": 2e-6, "theta_y": -1e-6}
+    refs = excitation_reference("tau_y", ident.excitation("tau_y"))(0.2)
+    f_x, tau_y = decoupler.efforts(**dict(zip(("f_x1", "f_x2", "tau_cmd"), with_pid.update(0.2, refs, meas).values())))
+    pid_f_x, pid_tau = pid_only.efforts(0.2, refs, meas)
+    assert f_x == pytest.approx(pid_f_x) and pid_f_x != 0.0
+    assert tau_y == pytest.approx(pid_tau + refs[EXCITE["tau_y"]])
+
+
+# ---- config ------------------------------------------------------------------------------
+
+
+def test_the_rig_config_reads_and_fits_the_limits(controller_config, ident):
+    assert ident.L_fx == (-0.021, 0.0, 0.033, 0.051, 0.078) and not ident.closed_loop
+    assert ident.excitation("f_x").peak(T) <= controller_config.loop_x.limit
+    assert ident.excitation("tau_y").peak(T) <= controller_config.loop_theta.limit
+
+
+def write_config(tmp_path: Path, body: str) -> Path:
+    path = tmp_path / "identify.toml"
+    path.write_text(f'extends = "{IDENTIFY_TOML}"\n{body}')
+    return path
+
+
+@pytest.mark.parametrize(
+    ("body", "message"),
+    [
+        ("[identification.amplitude]\nf_x = 5.0\n", "identification.amplitude.f_x: multisine peak"),
+        ("[identification]\nf_max_hz = 600.0\n", "identification.f_max_hz: must be below the Nyquist"),
+        ("[identification]\nperiods = 1\n", "identification.periods: must be at least 2"),
+        ("[identification]\nmultisine_period_s = 1.0005\n", "identification.multisine_period_s: must be a whole number"),
+        ("[identification]\nL_fx = []\n", "identification.L_fx: expected a non-empty list"),
+        ("[identification]\nclosed_loop = 1\n", "identification.closed_loop: expected bool"),
+        ("[identification.amplitude]\ntau_y = -0.1\n", "identification.amplitude.tau_y: must be positive"),
+    ],
+)
+def test_bad_config_fails_with_one_line_naming_the_key(tmp_path, body, message):
+    path = write_config(tmp_path, body)
+    with pytest.raises(ConfigError) as err:
+        load_identification_config(path, load_controller_config(path))
+    assert message in str(err.value) and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("body", "args", "message"),
+    [
+        ("[identification]\nL_fx = [0.0, 0.2]\n", [], "L_fx = 0.2 m needs thrust ratio"),
+        ('[identification]\nfidelity = "nope"\n', [], "unknown fidelity model 'nope'"),
+        ("", ["--periods", "1"], "must be at least 2"),
+    ],
+)
+def test_cli_refuses_a_bad_config_at_start(tmp_path, capsys, body, args, message):
+    path = write_config(tmp_path, body)
+    status = identify_cli.main(["--config", str(path), "--interface", "virtual", "--channel", "x", *args])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == 2 and len(err) == 1 and message in err[0]

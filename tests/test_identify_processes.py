@@ -1,0 +1,71 @@
+"""Identification through the bus, emulator and controller as OS processes (lockstep, 1 kHz).
+
+The issue's tolerance, asserted as stated: each of g11, g12, g21, g22 identified through the
+bus within 1 dB and 5 degrees of eqs (15)-(19) (ZOH, one-period loop delay) at 1, 10 and
+100 Hz, for L_fx = 0 and 0.051 m; and the command's own check over all lines in 1-100 Hz.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from daemons import ROOT, UdpBus, env, start_emulator, stop, wait_for_line, EMULATOR_READY
+
+pytestmark = pytest.mark.processes
+IDENTIFY_TOML = ROOT / "rigs" / "fine_stage" / "identify.toml"
+CHECKED_HZ = (1.0, 10.0, 100.0)
+PAIRS = ("x_m/f_x", "x_m/tau_y", "theta_y/f_x", "theta_y/tau_y")
+
+
+def wrap_deg(angle: np.ndarray) -> np.ndarray:
+    return (np.asarray(angle) + 180.0) % 360.0 - 180.0
+
+
+@pytest.fixture(scope="module")
+def identified(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("identify")
+    bus = UdpBus.fresh()
+    emulator = start_emulator(bus, tmp)
+    try:
+        wait_for_line(tmp / "emulator.log", EMULATOR_READY, 120.0, emulator)
+        # One settling and two analysed periods: the shortest run that still averages.
+        command = [sys.executable, "-m", "controller.identify_cli", "--config", str(IDENTIFY_TOML), *bus.args(),
+                   "--L-fx", "0", "0.051", "--settle-periods", "1", "--periods", "2", "--out", str(tmp / "out"),
+                   "--check", "--json"]
+        done = subprocess.run(command, capture_output=True, text=True, env=env(), cwd=ROOT, timeout=300)
+    finally:
+        stop(emulator)
+    return done, tmp / "out"
+
+
+def test_identification_runs_and_passes_its_own_check(identified):
+    done, out = identified
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert report["passed"] and report["pacing"] == "lockstep" and report["incomplete_feedback_cycles"] == 0
+    assert report["frames"]["errors_total"] == 0
+    for L_fx in ("0", "0.051"):
+        assert set(report["fidelity"][L_fx]["pairs"]) == set(PAIRS)
+    for name in ("identification.json", "frf_L_fx_0.000.csv", "frf_L_fx_0.051.csv", "bode_L_fx_0.000.png", "fig13_g21.png"):
+        assert (out / name).stat().st_size > 1000, name
+
+
+@pytest.mark.parametrize("L_fx", [0.0, 0.051])
+def test_each_pair_within_1_db_and_5_deg_of_the_paper_at_1_10_100_hz(identified, L_fx):
+    done, out = identified
+    assert done.returncode == 0, done.stderr
+    runs = {run["L_fx"]: run for run in json.loads((out / "identification.json").read_text())["runs"]}
+    table = runs[L_fx]["frequency_response"]
+    at = [table["freqs_hz"].index(f) for f in CHECKED_HZ]
+    for pair in PAIRS:
+        data = table["pairs"][pair]
+        db = np.array(data["mag_db"])[at] - np.array(data["model_mag_db"])[at]
+        deg = wrap_deg(np.array(data["phase_deg"])[at] - np.array(data["model_phase_deg"])[at])
+        assert np.all(np.abs(db) <= 1.0), (pair, db)
+        assert np.all(np.abs(deg) <= 5.0), (pair, deg)
+        assert np.all(np.array(data["coherence"])[at] > 0.99), pair
