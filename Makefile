@@ -1,12 +1,13 @@
 # Two commands do all the set-up on a fresh machine:
 #   make run    - install into .venv, then run the fine-stage step scenario as two processes
 #   make test   - install into .venv with the test extras, then run the whole test suite
+#   make identify - identify G through the bus for Fig. 13's L_fx, Bode plots and the model check in results/identify
 #   make test-vcan - the integration suite on real SocketCAN (vcan0), in a VM if this kernel has none
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test test-vcan install benchmark
+.PHONY: run test test-vcan install benchmark identify
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -17,6 +18,9 @@ install: $(BIN)/python
 
 run: install
 	$(BIN)/canrig-step --out results
+
+identify: install
+	$(BIN)/canrig-identify --out results/identify --check
 
 test: install
 	$(BIN)/python -m pytest -q

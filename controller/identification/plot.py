@@ -11,9 +11,19 @@ matplotlib.use("Agg")  # daemons and CI have no display
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from controller.identification.report import mag_db, phase_deg  # noqa: E402
+from controller.identification.report import mag_db  # noqa: E402
 
 DENSE_POINTS = 400
+
+
+def _on_branch(points_deg: Sequence[float], f: np.ndarray, dense: np.ndarray, curve_deg: np.ndarray) -> np.ndarray:
+    """Identified phases moved by whole turns onto the model curve's unwrapped branch."""
+    ref = np.interp(f, dense, curve_deg)
+    return np.asarray(points_deg) + 360.0 * np.round((ref - np.asarray(points_deg)) / 360.0)
+
+
+def _unwrapped_deg(values: np.ndarray) -> np.ndarray:
+    return np.degrees(np.unwrap(np.angle(values)))
 
 
 def _dense(freqs_hz: Sequence[float]) -> np.ndarray:
@@ -33,12 +43,12 @@ def plot_bode(entry: dict, model: Callable[[np.ndarray], np.ndarray], title: str
         ax_m, ax_p = axes[2 * i, j], axes[2 * i + 1, j]
         ax_m.semilogx(dense, mag_db(G[:, i, j]), "k-", lw=1, label="model (ZOH + delay)")
         ax_m.semilogx(f, data["mag_db"], "o", ms=3, label="identified")
-        ax_p.semilogx(dense, phase_deg(G[:, i, j]), "k-", lw=1)
-        ax_p.semilogx(f, data["phase_deg"], "o", ms=3)
+        curve = _unwrapped_deg(G[:, i, j])
+        ax_p.semilogx(dense, curve, "k-", lw=1)
+        ax_p.semilogx(f, _on_branch(data["phase_deg"], f, dense, curve), "o", ms=3)
         ax_m.set_title(name)
         ax_m.set_ylabel("dB")
         ax_p.set_ylabel("deg")
-        ax_p.set_ylim(-185, 185)
         for ax in (ax_m, ax_p):
             ax.grid(True, which="both", alpha=0.3)
     axes[0, 0].legend(loc="lower left", fontsize=8)
@@ -61,8 +71,9 @@ def plot_fig13(entries: list[dict], models: dict[float, Callable[[np.ndarray], n
         g21 = models[L_fx](dense)[:, 1, 0]
         (line,) = ax_m.semilogx(dense, mag_db(g21), lw=1, label=f"L_fx = {L_fx:g} m")
         ax_m.semilogx(f, data["mag_db"], "o", ms=3, color=line.get_color())
-        ax_p.semilogx(dense, phase_deg(g21), lw=1, color=line.get_color())
-        ax_p.semilogx(f, data["phase_deg"], "o", ms=3, color=line.get_color())
+        curve = _unwrapped_deg(g21)
+        ax_p.semilogx(dense, curve, lw=1, color=line.get_color())
+        ax_p.semilogx(f, _on_branch(data["phase_deg"], f, dense, curve), "o", ms=3, color=line.get_color())
     ax_m.set_ylabel("|g21| [dB rad/N]")
     ax_p.set_ylabel("phase [deg]")
     ax_p.set_xlabel("frequency [Hz]")
