@@ -34,6 +34,7 @@ from controller.config import ControllerConfig, load_controller_config
 from controller.fidelity import fidelity_case
 from controller.identification.config import IdentificationConfig, load_identification_config
 from controller.identification.report import summary, write_csv
+from controller.law import build_decoupler
 from controller.identification.run import Identified, IdentificationFailed, config_at, identify
 from controller.loop import Pacing
 
@@ -70,8 +71,6 @@ def load(args: argparse.Namespace) -> tuple[ControllerConfig, IdentificationConf
         L_fx=args.L_fx, closed_loop=args.closed_loop,
     )
     for L_fx in ident.L_fx:  # an unreachable actuation point fails now, not mid-sweep
-        from controller.law import build_decoupler
-
         build_decoupler(config_at(config, ident, L_fx))
     fidelity_case(ident.fidelity, config, ident.L_fx[0])
     return config, ident

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -13,7 +12,7 @@ from canwire.config import ConfigError
 from controller import identify_cli
 from controller.analysis.margins import coupled_state_space, discretize_with_delay
 from controller.config import load_controller_config
-from controller.fidelity import FidelityCase, Tolerance, compare, fidelity_case, known_cases
+from controller.fidelity import Tolerance, compare, fidelity_case, known_cases
 from controller.fidelity.fine_stage import TOLERANCE, sampled_response
 from controller.identification.config import INPUTS, OUTPUTS, load_identification_config
 from controller.identification.estimate import (

@@ -69,3 +69,21 @@ def test_each_pair_within_1_db_and_5_deg_of_the_paper_at_1_10_100_hz(identified,
         assert np.all(np.abs(db) <= 1.0), (pair, db)
         assert np.all(np.abs(deg) <= 5.0), (pair, deg)
         assert np.all(np.array(data["coherence"])[at] > 0.99), pair
+
+
+def test_closed_loop_identification_through_the_bus_meets_the_tolerance(tmp_path):
+    """Around the step scenario's PIDs the indirect estimate still recovers the plant (L_fx = 0.051)."""
+    bus = UdpBus.fresh()
+    emulator = start_emulator(bus, tmp_path)
+    try:
+        wait_for_line(tmp_path / "emulator.log", EMULATOR_READY, 120.0, emulator)
+        command = [sys.executable, "-m", "controller.identify_cli", "--config", str(IDENTIFY_TOML), *bus.args(),
+                   "--closed-loop", "--L-fx", "0.051", "--settle-periods", "1", "--periods", "2",
+                   "--out", str(tmp_path / "out"), "--no-plots", "--check", "--json"]
+        done = subprocess.run(command, capture_output=True, text=True, env=env(), cwd=ROOT, timeout=300)
+    finally:
+        stop(emulator)
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert report["closed_loop"] and report["passed"]
+    assert set(report["fidelity"]["0.051"]["pairs"]) == set(PAIRS)
