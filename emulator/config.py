@@ -4,16 +4,67 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Callable, Mapping
 
 import cantools
 
 from canwire.codec import message_by_name, require_signal
 from canwire.config import ConfigError, Section, dbc_named_by, load_toml, parameters_named_by
 from emulator.physics.fine_stage import FineStagePhysicsParams
+from emulator.physics.friction_axis import AxisParams
 
-PLANT_INPUTS = ("f_x1", "f_x2", "tau_y")
-QUANTITIES = ("x_m", "theta_y")
 MIN_SUBSTEPS = 10  # the issue's floor: integrate at least 10x finer than the control period
+
+
+@dataclass(frozen=True)
+class FineStageSetup:
+    """Paper 000's fine stage: Table 1 and where the two x VCMs sit."""
+
+    params: FineStagePhysicsParams
+    actuator_heights: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class XYTableSetup:
+    """Paper 003's XY table: one friction axis per table axis."""
+
+    axes: dict[str, AxisParams]  # "x", "y"
+
+
+def _fine_stage_setup(top: Section) -> FineStageSetup:
+    params = parameters_named_by(top, "plant", FineStagePhysicsParams.from_mapping)
+    geometry = top.section("geometry")
+    return FineStageSetup(params, (geometry.get("L_fx1", float), geometry.get("L_fx2", float)))
+
+
+def _xy_axes(values: Mapping[str, Any]) -> dict[str, AxisParams]:
+    unknown = sorted(set(values) - {"x", "y", "friction_model"})  # the band is the controller's
+    if unknown:
+        raise ValueError(f"unknown XY table section(s): {', '.join(unknown)}")
+    missing = sorted({"x", "y"} - set(values))
+    if missing:
+        raise ValueError(f"missing XY table axis section(s): {', '.join(missing)}")
+    return {axis: AxisParams.from_mapping(values[axis]) for axis in ("x", "y")}
+
+
+def _xy_table_setup(top: Section) -> XYTableSetup:
+    return XYTableSetup(parameters_named_by(top, "plant", _xy_axes))
+
+
+@dataclass(frozen=True)
+class RigKind:
+    """What a config's `rig` selects: the plant's inputs (one drive each), what sensors can
+    report, and how its plant parameters are read."""
+
+    plant_inputs: tuple[str, ...]
+    quantities: tuple[str, ...]
+    load_plant: Callable[[Section], Any]
+
+
+RIG_KINDS = {
+    "fine_stage": RigKind(("f_x1", "f_x2", "tau_y"), ("x_m", "theta_y"), _fine_stage_setup),
+    "xy_table": RigKind(("u_x", "u_y"), ("x_m", "y_m"), _xy_table_setup),
+}
 
 
 @dataclass(frozen=True)
@@ -52,8 +103,8 @@ class TruthConfig:
 class EmulatorConfig:
     path: Path
     db: cantools.database.can.Database
-    plant: FineStagePhysicsParams
-    actuator_heights: tuple[float, float]
+    rig: str  # a key of RIG_KINDS
+    plant: Any  # that kind's setup: FineStageSetup or XYTableSetup
     period_s: float
     substeps: int
     lockstep_command_delay_s: float
@@ -81,9 +132,9 @@ def load_emulator_config(path: str | Path, period_s: float | None = None) -> Emu
     """Read and check the emulator config; any problem raises ConfigError (one line)."""
     top = load_toml(path)
     db = dbc_named_by(top)
-    plant = parameters_named_by(top, "plant", FineStagePhysicsParams.from_mapping)
+    rig = top.choice("rig", tuple(RIG_KINDS))
+    kind = RIG_KINDS[rig]
     timing = top.section("timing")
-    geometry = top.section("geometry")
     e2e = top.section("e2e")
     conventions = top.section("conventions")
     substeps = timing.positive("substeps_per_period", int)
@@ -92,8 +143,8 @@ def load_emulator_config(path: str | Path, period_s: float | None = None) -> Emu
     config = EmulatorConfig(
         path=top.path,
         db=db,
-        plant=plant,
-        actuator_heights=(geometry.get("L_fx1", float), geometry.get("L_fx2", float)),
+        rig=rig,
+        plant=kind.load_plant(top),
         period_s=period_s or timing.positive("period_s"),
         substeps=substeps,
         lockstep_command_delay_s=timing.get("lockstep_command_delay_s", float),
@@ -104,19 +155,19 @@ def load_emulator_config(path: str | Path, period_s: float | None = None) -> Emu
         nmt_state_signal=conventions.get("nmt_state_signal", str),
         emcy_code_signal=conventions.get("emcy_code_signal", str),
         emcy_register_signal=conventions.get("emcy_register_signal", str),
-        drives=tuple(_drive(name, s) for name, s in top.named_sections("drives").items()),
-        sensors=tuple(_sensor(name, s) for name, s in top.named_sections("sensors").items()),
-        truth=tuple(_truth(name, s) for name, s in top.named_sections("truth", required=False).items()),
+        drives=tuple(_drive(name, s, kind) for name, s in top.named_sections("drives").items()),
+        sensors=tuple(_sensor(name, s, kind) for name, s in top.named_sections("sensors").items()),
+        truth=tuple(_truth(name, s, kind) for name, s in top.named_sections("truth", required=False).items()),
     )
     _check_against_dbc(config, top)
     return config
 
 
-def _drive(name: str, s: Section) -> DriveConfig:
+def _drive(name: str, s: Section, kind: RigKind) -> DriveConfig:
     command, feedback = s.section("command"), s.section("feedback")
     return DriveConfig(
         name=name,
-        plant_input=s.choice("plant_input", PLANT_INPUTS),
+        plant_input=s.choice("plant_input", kind.plant_inputs),
         limit=s.positive("limit"),
         watchdog_cycles=s.positive("watchdog_cycles", int),
         command_message=command.get("message", str),
@@ -130,19 +181,19 @@ def _drive(name: str, s: Section) -> DriveConfig:
     )
 
 
-def _sensor(name: str, s: Section) -> SensorConfig:
+def _sensor(name: str, s: Section, kind: RigKind) -> SensorConfig:
     return SensorConfig(
         name=name,
-        quantity=s.choice("quantity", QUANTITIES),
+        quantity=s.choice("quantity", kind.quantities),
         message=s.get("message", str),
         signal=s.get("signal", str),
         heartbeat_message=s.get("heartbeat", str),
     )
 
 
-def _truth(quantity: str, s: Section) -> TruthConfig:
-    if quantity not in QUANTITIES:
-        raise s.error("", f"truth.{quantity}: quantity must be one of {', '.join(QUANTITIES)}")
+def _truth(quantity: str, s: Section, kind: RigKind) -> TruthConfig:
+    if quantity not in kind.quantities:
+        raise s.error("", f"truth.{quantity}: quantity must be one of {', '.join(kind.quantities)}")
     return TruthConfig(quantity=quantity, message=s.get("message", str), signal=s.get("signal", str))
 
 
@@ -168,8 +219,9 @@ def _check_against_dbc(config: EmulatorConfig, top: Section) -> None:
             require_signal(db, t.message, t.signal)
     except ValueError as exc:
         raise ConfigError(f"{config.path}: DBC {top.values['dbc']} does not match: {exc}") from None
-    if sorted(d.plant_input for d in config.drives) != sorted(PLANT_INPUTS):
-        raise top.error("drives", f"need exactly one drive for each plant input {PLANT_INPUTS}")
+    inputs = RIG_KINDS[config.rig].plant_inputs
+    if sorted(d.plant_input for d in config.drives) != sorted(inputs):
+        raise top.error("drives", f"need exactly one drive for each plant input {inputs}")
 
 
 def _require_range(db: cantools.database.can.Database, message: str, signal: str, limit: float) -> None:

@@ -20,7 +20,7 @@ from canwire.codec import BusCodec, Rx, RxError
 from canwire.pacing import Pacing
 from emulator.config import DriveConfig, EmulatorConfig
 from emulator.drives.cia402 import Emergency
-from emulator.rig import FineStageRig, PlantSample
+from emulator.rigs import PlantSample, build_rig
 
 log = logging.getLogger("canrig.emulator")
 
@@ -41,7 +41,7 @@ class EmulatorService:
         self.bus = bus
         self.pacing = pacing
         self.clock = clock
-        self.rig = FineStageRig(config)
+        self.rig = build_rig(config)
         self.codec = BusCodec(
             config.db, config.rx_messages(), config.tx_messages(), config.counter_signal, config.crc_signal
         )
@@ -117,7 +117,7 @@ class EmulatorService:
 
     def _publish(self, sample: PlantSample) -> None:
         """Every node's answer to one SYNC, encoded first and then sent as one burst."""
-        values = {"x_m": sample.x_m, "theta_y": sample.theta_y}
+        values = sample.values
         frames = [self._counts_frame(s.message, s.signal, values[s.quantity]) for s in self.config.sensors]
         frames += [self._drive_feedback_frame(d) for d in self.config.drives]
         frames += [self._counts_frame(t.message, t.signal, values[t.quantity]) for t in self.config.truth]

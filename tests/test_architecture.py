@@ -109,7 +109,7 @@ def byte_packing_uses(source: str) -> list[tuple[int, str]]:
     "source, module, is_package, expected",
     [
         ("import emulator", "controller.loop", False, "emulator"),
-        ("import emulator.rig as r", "controller.loop", False, "emulator.rig"),
+        ("import emulator.rigs as r", "controller.loop", False, "emulator.rigs"),
         ("from emulator.physics import fine_stage", "controller.loop", False, "emulator.physics"),
         ("def f():\n    from emulator import rig\n", "controller.loop", False, "emulator"),
         ("from ... import emulator", "controller.laws.pid", False, BEYOND_TOP),
@@ -118,7 +118,7 @@ def byte_packing_uses(source: str) -> list[tuple[int, str]]:
         ("from .. import loop", "controller.laws", True, "controller.loop"),
         ("from ..models.fine_stage import x", "controller.laws.pid", False, "controller.models.fine_stage"),
         ("from . import cia402", "emulator.drives", True, "emulator.drives.cia402"),
-        ("import importlib\nimportlib.import_module('emulator.rig')", "controller.loop", False, "emulator.rig"),
+        ("import importlib\nimportlib.import_module('emulator.rigs')", "controller.loop", False, "emulator.rigs"),
         ("class A:\n    def m(self):\n        import emulator\n", "controller.loop", False, "emulator"),
     ],
 )

@@ -172,8 +172,8 @@ def test_missing_config_file(tmp_path: Path, side: str) -> None:
 def test_shipped_configs_agree_on_actuation_heights() -> None:
     emulator = load_emulator_config(RIG / "emulator.toml")
     controller = load_controller_config(RIG / "controller.toml")
-    assert tuple(emulator.actuator_heights) == (controller.actuation.L_fx1, controller.actuation.L_fx2)
-    assert emulator.actuator_heights[0] != emulator.actuator_heights[1]
+    assert tuple(emulator.plant.actuator_heights) == (controller.actuation.L_fx1, controller.actuation.L_fx2)
+    assert emulator.plant.actuator_heights[0] != emulator.plant.actuator_heights[1]
 
 
 def test_shipped_configs_point_at_the_same_plant_and_dbc() -> None:
@@ -194,7 +194,7 @@ def test_shipped_plant_and_model_carry_the_same_numbers() -> None:
     with open(RIG / "plant.toml", "rb") as f:
         plant = tomllib.load(f)
     for key, value in plant.items():
-        assert getattr(emulator.plant, key) == value, key
+        assert getattr(emulator.plant.params, key) == value, key
         assert getattr(controller.model, key) == value, key
 
 
@@ -205,7 +205,7 @@ def test_variant_configs_inherit_everything_but_the_mapping():
     rigs = ROOT / "rigs"
     base_e = load_emulator_config(rigs / "fine_stage" / "emulator.toml")
     variant_e = load_emulator_config(rigs / "fine_stage_variant" / "emulator.toml")
-    assert variant_e.plant == base_e.plant and variant_e.actuator_heights == base_e.actuator_heights
+    assert variant_e.plant == base_e.plant
     assert [d.limit for d in variant_e.drives] == [d.limit for d in base_e.drives]
     assert variant_e.drives[0].command_message == "AxisX1_Cmd" != base_e.drives[0].command_message
     base_c = load_controller_config(rigs / "fine_stage" / "controller.toml")

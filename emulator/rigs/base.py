@@ -1,9 +1,11 @@
-"""The emulated fine stage as a whole: plant, integrator and drives, advanced in simulated time.
+"""What every emulated rig shares: drives and a plant advanced on a fixed grid of ticks.
 
 No bus here: the node I/O layer hands decoded commands in and reads samples out. Time is
 always an argument. The plant is integrated on a fixed internal grid of `substeps` ticks
 per control period; a command takes effect at the first tick at or after its apply time,
-as a real drive's current loop picks up a new setpoint at its next internal cycle.
+as a real drive's current loop picks up a new setpoint at its next internal cycle. A rig
+class supplies only its physics: how to advance the plant over ticks with the drives'
+outputs held, and what its sensors see.
 """
 
 from __future__ import annotations
@@ -13,12 +15,8 @@ import itertools
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
-from emulator.config import PLANT_INPUTS, EmulatorConfig
+from emulator.config import EmulatorConfig
 from emulator.drives.cia402 import Drive, Emergency
-from emulator.physics.fine_stage import FineStagePlant
-from emulator.physics.integrator import ExponentialIntegrator
 
 
 @dataclass(frozen=True)
@@ -26,25 +24,32 @@ class PlantSample:
     """What the sensors see at one instant, unquantised (the node I/O quantises)."""
 
     t: float
-    x_m: float
-    theta_y: float
+    values: dict[str, float]  # quantity -> value, e.g. {"x_m": ..., "theta_y": ...}
 
 
-class FineStageRig:
+class TickedRig:
     def __init__(self, config: EmulatorConfig):
-        self.plant = FineStagePlant(config.plant, config.actuator_heights)
         self.tick_s = config.period_s / config.substeps
-        A, B = self.plant.linearised()
-        self.integrator = ExponentialIntegrator(A, B, self.plant.residual, self.tick_s)
         self.drives = {d.name: Drive(d.limit, d.watchdog_cycles, config.period_s) for d in config.drives}
-        self._input_of = {d.name: PLANT_INPUTS.index(d.plant_input) for d in config.drives}
+        self._input_of = {d.name: d.plant_input for d in config.drives}
         self._watchdog_ticks = config.substeps  # drives check their watchdog once per period
-        self.state = np.zeros(4)
         self.tick = 0
         self._pending: list[tuple[int, int, str, int, float]] = []  # (tick, seq, drive, cw, setpoint)
         self._sequence = itertools.count()
         self._emergencies: list[tuple[str, Emergency]] = []
         self._update_drives()  # power-up: NOT_READY_TO_SWITCH_ON -> SWITCH_ON_DISABLED
+
+    # ---- what a rig class provides -------------------------------------------------------
+
+    def _integrate(self, n_ticks: int, inputs: dict[str, float]) -> None:
+        """Advance the plant n_ticks ticks with the plant inputs held."""
+        raise NotImplementedError
+
+    def _values(self) -> dict[str, float]:
+        """The quantities the rig's sensors see now."""
+        raise NotImplementedError
+
+    # ---- the shared part -----------------------------------------------------------------
 
     @property
     def t(self) -> float:
@@ -67,7 +72,7 @@ class FineStageRig:
             next_check = (self.tick // self._watchdog_ticks + 1) * self._watchdog_ticks
             next_event = self._pending[0][0] if self._pending else target
             stop = min(target, next_check, max(next_event, self.tick + 1))
-            self.state = self.integrator.advance(self.state, self._inputs(), stop - self.tick)
+            self._integrate(stop - self.tick, self._inputs())
             self.tick = stop
             if self.tick % self._watchdog_ticks == 0:
                 self._update_drives()
@@ -76,8 +81,7 @@ class FineStageRig:
         return emergencies
 
     def sample(self) -> PlantSample:
-        x_m, theta_y = self.plant.outputs(self.state)
-        return PlantSample(t=self.t, x_m=float(x_m), theta_y=float(theta_y))
+        return PlantSample(t=self.t, values=self._values())
 
     def _apply_due_commands(self) -> None:
         while self._pending and self._pending[0][0] <= self.tick:
@@ -88,8 +92,5 @@ class FineStageRig:
         for name, drive in self.drives.items():
             self._emergencies.extend((name, e) for e in drive.update(self.t))
 
-    def _inputs(self) -> np.ndarray:
-        u = np.zeros(len(PLANT_INPUTS))
-        for name, drive in self.drives.items():
-            u[self._input_of[name]] = drive.output()
-        return u
+    def _inputs(self) -> dict[str, float]:
+        return {self._input_of[name]: drive.output() for name, drive in self.drives.items()}

@@ -1,0 +1,29 @@
+"""The fine stage of paper 000: the nonlinear eqs (9)-(10) under the exponential integrator."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from emulator.config import EmulatorConfig
+from emulator.physics.fine_stage import FineStagePlant
+from emulator.physics.integrator import ExponentialIntegrator
+from emulator.rigs.base import TickedRig
+
+INPUTS = ("f_x1", "f_x2", "tau_y")  # the plant's input vector, in order
+
+
+class FineStageRig(TickedRig):
+    def __init__(self, config: EmulatorConfig):
+        super().__init__(config)
+        self.plant = FineStagePlant(config.plant.params, config.plant.actuator_heights)
+        A, B = self.plant.linearised()
+        self.integrator = ExponentialIntegrator(A, B, self.plant.residual, self.tick_s)
+        self.state = np.zeros(4)
+
+    def _integrate(self, n_ticks: int, inputs: dict[str, float]) -> None:
+        u = np.array([inputs[name] for name in INPUTS])
+        self.state = self.integrator.advance(self.state, u, n_ticks)
+
+    def _values(self) -> dict[str, float]:
+        x_m, theta_y = self.plant.outputs(self.state)
+        return {"x_m": float(x_m), "theta_y": float(theta_y)}
