@@ -9,7 +9,7 @@ from typing import Callable
 import can
 
 from canwire.codec import BusCodec, Rx, RxError
-from controller.config import ControllerConfig
+from controller.config import BusMap
 
 log = logging.getLogger("canrig.controller")
 
@@ -25,7 +25,7 @@ class CycleFeedback:
 
 
 class ControllerBus:
-    def __init__(self, config: ControllerConfig, bus: can.BusABC):
+    def __init__(self, config: BusMap, bus: can.BusABC):
         self.config = config
         self.bus = bus
         self.codec = BusCodec(

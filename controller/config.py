@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Protocol
 
 import cantools
 
@@ -72,11 +73,17 @@ class StepScenario:
     theta_settle_band_rad: float
 
 
+class Scenario(Protocol):
+    duration_s: float
+
+
 @dataclass(frozen=True)
-class ControllerConfig:
+class BusMap:
+    """What every rig's controller shares: roles mapped onto the DBC, E2E and CANopen
+    conventions, timing, and a scenario with a duration. The loop and the bus I/O need no more."""
+
     path: Path
     db: cantools.database.can.Database
-    model: FineStageModelParams
     counter_signal: str
     crc_signal: str
     nmt_state_signal: str
@@ -85,13 +92,10 @@ class ControllerConfig:
     timing: Timing
     bitrate: int
     sync_message: str
-    actuation: Actuation
-    loop_x: LoopConfig
-    loop_theta: LoopConfig
     drives: dict[str, DriveRole]
     sensors: dict[str, SignalRef]
     evaluation: dict[str, SignalRef]
-    scenario: StepScenario
+    scenario: Scenario  # the rig's own dataclass, with at least duration_s
 
     def rx_messages(self) -> list[str]:
         names = [m for d in self.drives.values() for m in (d.feedback_message, d.emcy_message, d.heartbeat_message)]
@@ -101,14 +105,24 @@ class ControllerConfig:
         return [self.sync_message] + [d.command_message for d in self.drives.values()]
 
 
-def load_controller_config(path: str | Path, **overrides: float | str) -> ControllerConfig:
-    """Read and check the config; overrides replace actuation/timing keys (e.g. L_fx, period_s)."""
-    top = load_toml(path)
+@dataclass(frozen=True)
+class ControllerConfig(BusMap):
+    """The fine stage's controller: the bus map plus its design model, decoupling and loops."""
+
+    model: FineStageModelParams
+    actuation: Actuation
+    loop_x: LoopConfig
+    loop_theta: LoopConfig
+
+
+def bus_map_fields(
+    top: Section, drive_roles: tuple[str, ...], sensor_roles: tuple[str, ...], overrides: dict
+) -> dict[str, Any]:
+    """The BusMap part of any rig's controller config (the scenario excepted), as keywords."""
     conventions, e2e = top.section("conventions"), top.section("e2e")
-    config = ControllerConfig(
+    return dict(
         path=top.path,
         db=dbc_named_by(top),
-        model=parameters_named_by(top, "plant", FineStageModelParams.from_mapping),
         counter_signal=e2e.get("counter_signal", str),
         crc_signal=e2e.get("crc_signal", str),
         nmt_state_signal=conventions.get("nmt_state_signal", str),
@@ -117,15 +131,25 @@ def load_controller_config(path: str | Path, **overrides: float | str) -> Contro
         timing=_timing(top.section("timing"), overrides),
         bitrate=top.section("bus").positive("bitrate", int),
         sync_message=top.section("sync").get("message", str),
+        drives={role: _drive(role, top.section("drives").section(role)) for role in drive_roles},
+        sensors={role: _signal(top.section("sensors").section(role)) for role in sensor_roles},
+        evaluation=_evaluation(top, sensor_roles),
+    )
+
+
+def load_controller_config(path: str | Path, **overrides: float | str) -> ControllerConfig:
+    """Read and check the config; overrides replace actuation/timing keys (e.g. L_fx, period_s)."""
+    top = load_toml(path)
+    config = ControllerConfig(
+        **bus_map_fields(top, ACTUATOR_ROLES, SENSOR_ROLES, overrides),
+        scenario=_scenario(top.section("scenario"), overrides),
+        model=parameters_named_by(top, "plant", FineStageModelParams.from_mapping),
         actuation=_actuation(top.section("actuation"), overrides),
         loop_x=_loop(top.section("loops").section("x"), "x"),
         loop_theta=_loop(top.section("loops").section("theta_y"), "theta"),
-        drives={role: _drive(role, top.section("drives").section(role)) for role in ACTUATOR_ROLES},
-        sensors={role: _signal(top.section("sensors").section(role)) for role in SENSOR_ROLES},
-        evaluation=_evaluation(top),
-        scenario=_scenario(top.section("scenario"), overrides),
     )
-    _check_against_dbc(config, top)
+    limits = {"f_x1": config.loop_x.limit, "f_x2": config.loop_x.limit, "tau_y": config.loop_theta.limit}
+    check_bus_map_against_dbc(config, top, limits)
     return config
 
 
@@ -186,11 +210,11 @@ def _signal(s: Section) -> SignalRef:
     return SignalRef(message=s.get("message", str), signal=s.get("signal", str))
 
 
-def _evaluation(top: Section) -> dict[str, SignalRef]:
+def _evaluation(top: Section, sensor_roles: tuple[str, ...]) -> dict[str, SignalRef]:
     if "evaluation" not in top.values:
         return {}
     evaluation = top.section("evaluation")
-    return {role: _signal(evaluation.section(role)) for role in SENSOR_ROLES if role in evaluation.values}
+    return {role: _signal(evaluation.section(role)) for role in sensor_roles if role in evaluation.values}
 
 
 def _scenario(s: Section, overrides: dict) -> StepScenario:
@@ -203,7 +227,9 @@ def _scenario(s: Section, overrides: dict) -> StepScenario:
     )
 
 
-def _check_against_dbc(config: ControllerConfig, top: Section) -> None:
+def check_bus_map_against_dbc(config: BusMap, top: Section, limits: dict[str, float]) -> None:
+    """Every message and signal the config names is in the DBC, and each drive role's setpoint
+    range carries its command limit (`limits`: role -> limit); else one line."""
     db = config.db
     try:
         for name in config.rx_messages() + config.tx_messages():
@@ -216,9 +242,8 @@ def _check_against_dbc(config: ControllerConfig, top: Section) -> None:
             require_signal(db, d.heartbeat_message, config.nmt_state_signal)
         for ref in list(config.sensors.values()) + list(config.evaluation.values()):
             require_signal(db, ref.message, ref.signal)
-        _require_limit(db, config.drives["f_x1"], config.loop_x.limit)
-        _require_limit(db, config.drives["f_x2"], config.loop_x.limit)
-        _require_limit(db, config.drives["tau_y"], config.loop_theta.limit)
+        for role, limit in limits.items():
+            _require_limit(db, config.drives[role], limit)
     except ValueError as exc:
         raise ConfigError(f"{config.path}: DBC {top.values['dbc']} does not match: {exc}") from None
 

@@ -16,7 +16,7 @@ from typing import Callable, Protocol
 
 from canwire.pacing import Pacing
 from controller.bus_io import ControllerBus, CycleFeedback
-from controller.config import ControllerConfig
+from controller.config import BusMap
 from controller.drive_master import (
     CW_DISABLE_VOLTAGE,
     CW_ENABLE_OPERATION,
@@ -100,7 +100,7 @@ class RunResult:
 class ControlLoop:
     def __init__(
         self,
-        config: ControllerConfig,
+        config: BusMap,
         bus: ControllerBus,
         law: Law,
         reference: Reference,
