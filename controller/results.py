@@ -6,7 +6,7 @@ import csv
 from pathlib import Path
 
 from controller.bus_io import ControllerBus
-from controller.config import ControllerConfig
+from controller.config import BusMap, ControllerConfig
 from controller.evaluation.metrics import bus_load, distribution, regulation_metrics, step_metrics
 from controller.loop import Pacing, RunResult, Trace
 
@@ -16,16 +16,24 @@ def build_results(
 ) -> dict:
     return {
         "rig": "fine_stage",
-        "pacing": pacing.value,
-        "period_s": config.timing.period_s,
+        **common_results(config, pacing, run, bus),
         "decoupling": config.actuation.decoupling,
         "L_fx": config.actuation.L_fx,
-        "outcome": run.outcome.value,
-        "reason": run.reason,
         "metrics": {
             "measured": _step_response(config, run.trace, run.trace.measured),
             "true": _step_response(config, run.trace, run.trace.true) if run.trace.true else None,
         },
+        "design": design,
+    }
+
+
+def common_results(config: BusMap, pacing: Pacing, run: RunResult, bus: ControllerBus) -> dict:
+    """What every rig's results report: outcome, cycle times, frames, emergencies, bus load."""
+    return {
+        "pacing": pacing.value,
+        "period_s": config.timing.period_s,
+        "outcome": run.outcome.value,
+        "reason": run.reason,
         "cycle_time": _cycle_time(config, pacing, run),
         "frames": bus.codec.stats.as_dict(),
         "emergencies": [
@@ -33,7 +41,6 @@ def build_results(
             for role, code, reg in run.emergencies
         ],
         "bus_load": _bus_load(config, run, bus),
-        "design": design,
     }
 
 
@@ -54,7 +61,7 @@ def _step_response(config: ControllerConfig, trace: Trace, values: dict[str, lis
     }
 
 
-def _cycle_time(config: ControllerConfig, pacing: Pacing, run: RunResult) -> dict:
+def _cycle_time(config: BusMap, pacing: Pacing, run: RunResult) -> dict:
     timing = run.timing
     simulated_s = timing.cycles * config.timing.period_s
     report = {
@@ -73,7 +80,7 @@ def _cycle_time(config: ControllerConfig, pacing: Pacing, run: RunResult) -> dic
     return report
 
 
-def _bus_load(config: ControllerConfig, run: RunResult, bus: ControllerBus) -> dict:
+def _bus_load(config: BusMap, run: RunResult, bus: ControllerBus) -> dict:
     """Load on a classic CAN bus of the frames this controller sent and received validly."""
     stats = bus.codec.stats
     counts = {**stats.rx, **stats.tx}

@@ -38,13 +38,31 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def bus_arguments(interface: str, channel: str | None) -> list[str]:
+    """The bus flags of one run: a fresh multicast group and port unless a channel is given."""
+    bus = ["--interface", interface] + (["--channel", channel] if channel else [])
+    if interface == "udp_multicast" and not channel:
+        group, port = fresh_udp_bus()
+        bus += ["--channel", group, "--port", str(port)]
+    return bus
+
+
+def run_pair(emulator_cmd: list[str], controller_cmd: list[str], out: Path, tag: str) -> subprocess.CompletedProcess:
+    """The emulator in the background, the controller to its end (stdout captured), then the
+    emulator stopped with SIGTERM; both logs in `out`."""
+    with open(out / f"emulator_{tag}.log", "w") as emulator_log, open(out / f"controller_{tag}.log", "w") as controller_log:
+        emulator = subprocess.Popen(emulator_cmd, stderr=emulator_log, env=_env())
+        try:
+            return subprocess.run(controller_cmd, stdout=subprocess.PIPE, stderr=controller_log, text=True, env=_env())
+        finally:
+            emulator.send_signal(signal.SIGTERM)
+            emulator.wait(timeout=EMULATOR_STOP_TIMEOUT_S)
+
+
 def run_one(args: argparse.Namespace, L_fx: float, out: Path) -> dict:
     """One emulator + controller pair for one L_fx; returns the controller's results."""
     tag = f"L_fx_{L_fx:.3f}"
-    bus = ["--interface", args.interface] + (["--channel", args.channel] if args.channel else [])
-    if args.interface == "udp_multicast" and not args.channel:
-        group, port = fresh_udp_bus()
-        bus += ["--channel", group, "--port", str(port)]
+    bus = bus_arguments(args.interface, args.channel)
     common = ["--pacing", args.pacing] + (["--period", str(args.period)] if args.period else [])
     emulator_cmd = [sys.executable, "-m", "emulator", "--config", args.emulator_config, *bus, *common,
                     "--results", str(out / f"emulator_{tag}.json")]
@@ -55,13 +73,7 @@ def run_one(args: argparse.Namespace, L_fx: float, out: Path) -> dict:
                       "--plot", str(out / f"step_{tag}.png"), "--json"]
     if args.decoupling:
         controller_cmd += ["--decoupling", args.decoupling]
-    with open(out / f"emulator_{tag}.log", "w") as emulator_log, open(out / f"controller_{tag}.log", "w") as controller_log:
-        emulator = subprocess.Popen(emulator_cmd, stderr=emulator_log, env=_env())
-        try:
-            controller = subprocess.run(controller_cmd, stdout=subprocess.PIPE, stderr=controller_log, text=True, env=_env())
-        finally:
-            emulator.send_signal(signal.SIGTERM)
-            emulator.wait(timeout=EMULATOR_STOP_TIMEOUT_S)
+    controller = run_pair(emulator_cmd, controller_cmd, out, tag)
     if controller.returncode != 0 or not controller.stdout.strip():
         raise SystemExit(f"canrig-step: controller failed for L_fx = {L_fx} (status {controller.returncode}); see {out}/controller_{tag}.log")
     return json.loads(controller.stdout)

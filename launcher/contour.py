@@ -1,0 +1,149 @@
+"""canrig-contour: paper 003's four control configurations on the circle, as two processes each.
+
+For each feedrate it runs the servo alone, with friction compensation (alpha 0.5 and 0.8), with
+cross-coupling (nominal and +50 % gains) and with both, each as an emulator + controller pair
+over the bus, then writes the table of IAE / ITAE and the performance factors
+P = metric / metric(servo only), with P_cc * P_fc beside P_cc,fc (the paper's claim is that they
+are close), and plots the contour error around the circle for the four configurations.
+It imports neither side.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from launcher.step import bus_arguments, run_pair
+
+RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "xy_table"
+FEEDRATES_M_MIN = (0.88, 1.94)  # low and high, reconstructed (rigs/xy_table/controller.toml)
+ALPHAS = (0.5, 0.8)
+CROSS_COUPLING_FACTORS = (1.0, 1.5)
+METRICS = ("iae_m_s", "itae_m_s2")
+
+
+@dataclass(frozen=True)
+class Configuration:
+    alpha: float  # 0: no friction compensation
+    cross_coupling_factor: float | None  # None: no cross-coupling
+
+    @property
+    def name(self) -> str:
+        parts = ([f"cc{self.cross_coupling_factor:g}"] if self.cross_coupling_factor else []) + (
+            [f"fc{self.alpha:g}"] if self.alpha else [])
+        return "+".join(parts) or "servo"
+
+    def arguments(self) -> list[str]:
+        cc = ["--cross-coupling", "on", "--cross-coupling-factor", str(self.cross_coupling_factor)] \
+            if self.cross_coupling_factor else ["--cross-coupling", "off"]
+        return ["--alpha", str(self.alpha), *cc]
+
+
+def configurations() -> list[Configuration]:
+    runs = [Configuration(0.0, None)]
+    runs += [Configuration(alpha, None) for alpha in ALPHAS]
+    runs += [Configuration(0.0, factor) for factor in CROSS_COUPLING_FACTORS]
+    runs += [Configuration(alpha, factor) for alpha in ALPHAS for factor in CROSS_COUPLING_FACTORS]
+    return runs
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="canrig-contour", description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="results/contour", help="directory for the table, plots and logs")
+    parser.add_argument("--feedrates", type=float, nargs="+", default=list(FEEDRATES_M_MIN), help="m/min")
+    parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
+    parser.add_argument("--controller-config", default=str(RIG_DIR / "controller.toml"))
+    parser.add_argument("--no-plots", action="store_true")
+    parser.add_argument("-i", "--interface", default="udp_multicast")
+    parser.add_argument("-c", "--channel", help="bus channel (default: a fresh multicast group and port per run)")
+    return parser
+
+
+def run_configuration(args: argparse.Namespace, feedrate: float, configuration: Configuration, out: Path) -> dict:
+    tag = f"{feedrate:g}_{configuration.name}"
+    bus = bus_arguments(args.interface, args.channel)
+    emulator_cmd = [sys.executable, "-m", "emulator", "--config", args.emulator_config, *bus]
+    controller_cmd = [sys.executable, "-m", "controller.contouring.cli", "--config", args.controller_config, *bus,
+                      "--feedrate", str(feedrate), *configuration.arguments(), "--results", str(out / f"run_{tag}.json"),
+                      "--json"]
+    done = run_pair(emulator_cmd, controller_cmd, out, tag)
+    if done.returncode != 0 or not done.stdout.strip():
+        raise SystemExit(f"canrig-contour: {tag} failed (status {done.returncode}); see {out}/controller_{tag}.log")
+    return json.loads(done.stdout)
+
+
+def performance_table(results: dict[str, dict]) -> list[dict]:
+    """Rows per (alpha, cross-coupling factor): P_cc, P_fc, P_cc,fc and P_cc * P_fc per metric."""
+    base = results["servo"]["metrics"]
+    rows = []
+    for alpha in ALPHAS:
+        for factor in CROSS_COUPLING_FACTORS:
+            names = {"cc": Configuration(0.0, factor).name, "fc": Configuration(alpha, None).name,
+                     "cc,fc": Configuration(alpha, factor).name}
+            row = {"alpha": alpha, "cross_coupling_factor": factor}
+            for metric in METRICS:
+                p = {k: results[name]["metrics"][metric] / base[metric] for k, name in names.items()}
+                row[metric] = {**{f"P_{k}": v for k, v in p.items()}, "P_cc*P_fc": p["cc"] * p["fc"]}
+            rows.append(row)
+    return rows
+
+
+def markdown(table: dict) -> str:
+    lines = ["| feedrate [m/min] | alpha | cc gain | metric | P_cc | P_fc | P_cc,fc | P_cc * P_fc |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for feedrate, entry in table.items():
+        for row in entry["performance"]:
+            for metric in METRICS:
+                p = row[metric]
+                lines.append(f"| {feedrate} | {row['alpha']:g} | x{row['cross_coupling_factor']:g} | {metric.split('_')[0].upper()} "
+                             f"| {p['P_cc']:.3f} | {p['P_fc']:.3f} | {p['P_cc,fc']:.3f} | {p['P_cc*P_fc']:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_contour_errors(results: dict[str, dict], feedrate: float, path: Path) -> None:
+    import matplotlib  # only when a plot is asked for
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for name in ("servo", "fc0.5", "cc1", "cc1+fc0.5"):
+        r = results[name]
+        ax.plot(r["angle_deg"], [e * 1e6 for e in r["contour_error_m"]], label=name, linewidth=1)
+    for quadrant in (90, 180, 270):
+        ax.axvline(quadrant, color="grey", linewidth=0.5)
+    ax.set_xlabel("reference angle on the circle [deg]")
+    ax.set_ylabel("contour error [um]")
+    ax.set_title(f"XY table, circle r = {results['servo']['scenario']['radius_m'] * 1e3:g} mm at {feedrate:g} m/min")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    table = {}
+    for feedrate in args.feedrates:
+        results = {}
+        for configuration in configurations():
+            print(f"canrig-contour: {feedrate:g} m/min, {configuration.name}", file=sys.stderr, flush=True)
+            results[configuration.name] = run_configuration(args, feedrate, configuration, out)
+        table[f"{feedrate:g}"] = {
+            "metrics": {name: r["metrics"] for name, r in results.items()},
+            "performance": performance_table(results),
+        }
+        if not args.no_plots:
+            plot_contour_errors(results, feedrate, out / f"contour_error_{feedrate:g}.png")
+    (out / "contour_table.json").write_text(json.dumps(table, indent=2) + "\n")
+    (out / "contour_table.md").write_text(markdown(table))
+    print(markdown(table), end="")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
