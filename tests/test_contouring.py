@@ -154,3 +154,25 @@ def test_the_four_configurations_over_the_bus_and_their_performance_factors(tmp_
             assert p["P_cc"] < 1 and p["P_fc"] < 1, (row["alpha"], row["cross_coupling_factor"], p)
             assert p["P_cc,fc"] < min(p["P_cc"], p["P_fc"]), p
     assert (tmp_path / "contour_table.md").read_text().count("| 1.94 |") == 8
+
+
+@pytest.mark.processes
+def test_friction_identification_through_the_bus_recovers_the_emulated_levels(tmp_path):
+    """canrig-friction-id: break-away ramps and steady-state steps per axis and direction, from
+    encoder motion alone, against the emulator's levels (rigs/xy_table/plant.toml)."""
+    import tomllib
+
+    done = subprocess.run([sys.executable, "-m", "launcher.friction_id", "--out", str(tmp_path)],
+                          capture_output=True, text=True, env=env(), cwd=ROOT, timeout=600)
+    assert done.returncode == 0, done.stderr
+    identified = json.loads(done.stdout)["identified"]
+    with (RIG / "plant.toml").open("rb") as f:
+        emulated = tomllib.load(f)
+    assert {(i["axis"], i["direction"]) for i in identified} == {("x", 1), ("x", -1), ("y", 1), ("y", -1)}
+    for i in identified:
+        p = emulated[i["axis"]]
+        side = "positive" if i["direction"] > 0 else "negative"
+        gain = p["drive_gain"] * p["pulley_ratio"] * p["leadscrew_pitch_m"]
+        assert abs(i["stiction"] - p[f"stiction_{side}"]) <= 1.0, i  # one step of the PWM# command
+        assert abs(i["coulomb"] - p[f"coulomb_{side}"]) <= 0.5, i
+        assert i["gain"] == pytest.approx(gain, rel=0.01), i
