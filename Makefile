@@ -2,12 +2,14 @@
 #   make run    - install into .venv, then run the fine-stage step scenario as two processes
 #   make test   - install into .venv with the test extras, then run the whole test suite
 #   make identify - identify G through the bus for Fig. 13's L_fx, Bode plots and the model check in results/identify
+#   make contour  - the XY table's four control configurations on the circle, table and plots in results/contour
+#   make friction-id - identify the XY table's friction through the bus, results/friction_id
 #   make test-vcan - the integration suite on real SocketCAN (vcan0), in a VM if this kernel has none
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test test-vcan install benchmark identify
+.PHONY: run test test-vcan install benchmark identify contour friction-id
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -21,6 +23,12 @@ run: install
 
 identify: install
 	$(BIN)/canrig-identify --out results/identify --check
+
+contour: install
+	$(BIN)/canrig-contour --out results/contour
+
+friction-id: install
+	$(BIN)/canrig-friction-id --out results/friction_id
 
 test: install
 	$(BIN)/python -m pytest -q
