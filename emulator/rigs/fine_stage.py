@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from emulator.config import EmulatorConfig
+from emulator.config import RIG_KINDS, EmulatorConfig
 from emulator.physics.fine_stage import FineStagePlant
 from emulator.physics.integrator import ExponentialIntegrator
 from emulator.rigs.base import TickedRig
 
-INPUTS = ("f_x1", "f_x2", "tau_y")  # the plant's input vector, in order
+INPUTS = RIG_KINDS["fine_stage"].plant_inputs  # the order of the plant's input vector u
 
 
 class FineStageRig(TickedRig):
