@@ -90,6 +90,15 @@ class CapturedFrame:
 CANDUMP_LINE = re.compile(r"^\((\d+\.\d+)\)\s+(\S+)\s+([0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#([0-9A-Fa-f]*)$")
 
 
+# candump's socket buffer, in bytes. The default (net.core.rmem_default, ~200 KB) holds a few
+# hundred frames: when the VM is slowed (a loaded host), candump, writing to 9p, fell that far
+# behind and the kernel dropped frames from the capture (seen: 17 of 408 SYNCs missing while
+# both daemons got every one). 16 MB holds the whole of a run. Only root may force a buffer
+# beyond rmem_max, and candump's fallback message would land in the capture: so root only.
+CANDUMP_BUFFER_BYTES = 16 * 1024 * 1024
+CANDUMP_ARGS = ["-L", *(["-r", str(CANDUMP_BUFFER_BYTES)] if os.geteuid() == 0 else [])]
+
+
 class Candump:
     """`candump -L vcan0` into a file, from the moment a probe frame shows up in it."""
 
@@ -97,7 +106,7 @@ class Candump:
         self.path = path
 
     def __enter__(self) -> "Candump":
-        self.process = subprocess.Popen(["candump", "-L", CHANNEL], stdout=open(self.path, "w"),
+        self.process = subprocess.Popen(["candump", *CANDUMP_ARGS, CHANNEL], stdout=open(self.path, "w"),
                                         stderr=subprocess.PIPE, text=True)
         deadline = time.monotonic() + 60
         while f"{PROBE_ID:03X}#{PROBE_DATA}" not in self.path.read_text():
