@@ -8,17 +8,19 @@ import logging
 import signal
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, TypeVar
 
 import can
 
-from canwire.bus import describe, open_bus, resolve_bus_config
+from canwire.bus import BusOpenError, describe, open_bus, resolve_bus_config
 from canwire.systemd import SystemdNotifier
 
 EXIT_OK = 0
 EXIT_RUN_FAILED = 1  # the run started but ended in a fault (for example silent drives)
 EXIT_BAD_CONFIG = 2
 EXIT_NO_BUS = 3
+
+T = TypeVar("T")
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
@@ -35,6 +37,20 @@ def open_bus_from(args: argparse.Namespace) -> tuple[can.BusABC, str]:
     """The bus the flags (over python-can's own config) name, and a description for the log."""
     config = resolve_bus_config(args.interface, args.channel, args.port)
     return open_bus(config), describe(config)
+
+
+def load_then_open_bus(program: str, args: argparse.Namespace, load: Callable[[], T]) -> tuple[T, can.BusABC, str] | int:
+    """What `load` builds from the config, the bus and its description; or, after one line
+    naming the problem, the exit status: EXIT_BAD_CONFIG (a ValueError, which ConfigError is)
+    or EXIT_NO_BUS. Nothing is opened before the config is known to be good."""
+    try:
+        loaded = load()
+        bus, where = open_bus_from(args)
+    except ValueError as exc:
+        return fail(program, str(exc), EXIT_BAD_CONFIG)
+    except BusOpenError as exc:
+        return fail(program, str(exc), EXIT_NO_BUS)
+    return loaded, bus, where
 
 
 def setup_logging(level: str, name: str) -> None:

@@ -11,23 +11,19 @@ import json
 import logging
 import sys
 
-from canwire.bus import BusOpenError
-from canwire.config import ConfigError
 from canwire.daemon import (
-    EXIT_BAD_CONFIG,
-    EXIT_NO_BUS,
     EXIT_OK,
     EXIT_RUN_FAILED,
     StopFlag,
     add_bus_arguments,
     fail,
-    open_bus_from,
+    load_then_open_bus,
     setup_logging,
     write_json,
 )
 from controller.bus_io import ControllerBus
 from controller.config import DECOUPLING_MODES, ControllerConfig, load_controller_config
-from controller.law import build_fine_stage_law, step_reference
+from controller.law import FineStageLaw, build_fine_stage_law, step_reference
 from controller.loop import ControlLoop, Outcome, Pacing, RunResult
 from controller.results import build_results, write_trace_csv
 
@@ -56,16 +52,10 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args.log_level, PROGRAM)
     stop = StopFlag()
-    try:
-        config = load_controller_config(
-            args.config, period_s=args.period, L_fx=args.L_fx, decoupling=args.decoupling, duration_s=args.duration
-        )
-        law, design = build_fine_stage_law(config)
-        bus, where = open_bus_from(args)
-    except (ConfigError, ValueError) as exc:
-        return fail(PROGRAM, str(exc), EXIT_BAD_CONFIG)
-    except BusOpenError as exc:
-        return fail(PROGRAM, str(exc), EXIT_NO_BUS)
+    started = load_then_open_bus(PROGRAM, args, lambda: _load(args))
+    if isinstance(started, int):
+        return started
+    (config, law, design), bus, where = started
     try:
         cbus = ControllerBus(config, bus)
         pacing = Pacing(args.pacing)
@@ -84,6 +74,13 @@ def main(argv: list[str] | None = None) -> int:
     if run.outcome not in SUCCESSFUL:
         return fail(PROGRAM, f"run ended with {run.outcome.value}: {run.reason}", EXIT_RUN_FAILED)
     return EXIT_OK
+
+
+def _load(args: argparse.Namespace) -> tuple[ControllerConfig, FineStageLaw, dict]:
+    config = load_controller_config(
+        args.config, period_s=args.period, L_fx=args.L_fx, decoupling=args.decoupling, duration_s=args.duration
+    )
+    return (config, *build_fine_stage_law(config))
 
 
 def _write_outputs(args: argparse.Namespace, config: ControllerConfig, run: RunResult, results: dict) -> None:

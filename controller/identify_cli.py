@@ -15,17 +15,13 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from canwire.bus import BusOpenError
-from canwire.config import ConfigError
 from canwire.daemon import (
-    EXIT_BAD_CONFIG,
-    EXIT_NO_BUS,
     EXIT_OK,
     EXIT_RUN_FAILED,
     StopFlag,
     add_bus_arguments,
     fail,
-    open_bus_from,
+    load_then_open_bus,
     setup_logging,
     write_json,
 )
@@ -80,13 +76,10 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args.log_level, PROGRAM)
     stop = StopFlag()
-    try:
-        config, ident = load(args)
-        bus, where = open_bus_from(args)
-    except (ConfigError, ValueError) as exc:
-        return fail(PROGRAM, str(exc), EXIT_BAD_CONFIG)
-    except BusOpenError as exc:
-        return fail(PROGRAM, str(exc), EXIT_NO_BUS)
+    started = load_then_open_bus(PROGRAM, args, lambda: load(args))
+    if isinstance(started, int):
+        return started
+    (config, ident), bus, where = started
     pacing = Pacing(args.pacing)
     log.info(
         "identifying %s on %s, %s pacing, %s, %d lines %g-%g Hz, L_fx = %s",

@@ -109,6 +109,11 @@ def write_trace_csv(trace: Trace, path: str | Path) -> None:
         + [(f"command_{k}", v) for k, v in trace.commands.items()]
         + [("fresh", [int(f) for f in trace.fresh])]
     )
+    write_columns_csv(columns, path)
+
+
+def write_columns_csv(columns: list[tuple[str, list]], path: str | Path) -> None:
+    """Named columns of equal length as a CSV file with a header row."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w", newline="") as f:

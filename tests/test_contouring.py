@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 import re
 import shutil
 import subprocess
@@ -104,7 +105,6 @@ def test_the_law_clamps_to_the_drive_limit_and_each_module_switches(config):
     refs = circle_reference(config.scenario)(0.0)
     out = law.update(0.0, refs, {"x_m": 1.0, "y_m": -1.0})  # a metre off: saturates
     assert out == {"u_x": -config.command_limit, "u_y": config.command_limit}
-    from dataclasses import replace
     plain = ContouringLaw(config).update(0.0, refs, {"x_m": 1e-5, "y_m": 0.0})
     with_fc = ContouringLaw(replace(config, friction_alpha=0.5)).update(0.0, refs, {"x_m": 1e-5, "y_m": 0.0})
     assert with_fc["u_x"] == pytest.approx(2 * plain["u_x"])  # at rest below stiction: eq. (3) adds u itself

@@ -8,6 +8,7 @@ import re
 import shutil
 from pathlib import Path
 
+import can
 import pytest
 
 from canwire.config import ConfigError
@@ -99,8 +100,8 @@ def test_a_command_with_a_bad_crc_is_counted_and_never_moves_the_table(node, xy_
         node.command_all(0x0F, {"x_drive": 0.0, "y_drive": 0.0})
         node.sync()
     good = node.command_frame("x_drive", 0x0F, 200.0)
-    bad = good.__class__(arbitration_id=good.arbitration_id, data=bytes([*good.data[:-1], good.data[-1] ^ 0xFF]),
-                         is_extended_id=False)
+    bad = can.Message(arbitration_id=good.arbitration_id, data=bytes([*good.data[:-1], good.data[-1] ^ 0xFF]),
+                      is_extended_id=False)
     for _ in range(20):
         node.hand(bad)
         node.hand(node.command_frame("y_drive", 0x0F, 0.0))

@@ -15,11 +15,8 @@ import sys
 
 import numpy as np
 
-from canwire.bus import BusOpenError
-from canwire.config import ConfigError
 from canwire.daemon import (
-    EXIT_BAD_CONFIG, EXIT_NO_BUS, EXIT_OK, EXIT_RUN_FAILED, StopFlag, add_bus_arguments, fail, open_bus_from,
-    setup_logging, write_json,
+    EXIT_OK, EXIT_RUN_FAILED, StopFlag, add_bus_arguments, fail, load_then_open_bus, setup_logging, write_json,
 )
 from controller.bus_io import ControllerBus
 from controller.contouring.config import XYControllerConfig, load_xy_controller_config
@@ -54,18 +51,10 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args.log_level, PROGRAM)
     stop = StopFlag()
-    try:
-        config = load_xy_controller_config(
-            args.config, period_s=args.period, feedrate_m_min=args.feedrate, alpha=args.alpha,
-            cross_coupling=None if args.cross_coupling is None else args.cross_coupling == "on",
-            cross_coupling_factor=args.cross_coupling_factor,
-        )
-        law = ContouringLaw(config)
-        bus, where = open_bus_from(args)
-    except (ConfigError, ValueError) as exc:
-        return fail(PROGRAM, str(exc), EXIT_BAD_CONFIG)
-    except BusOpenError as exc:
-        return fail(PROGRAM, str(exc), EXIT_NO_BUS)
+    started = load_then_open_bus(PROGRAM, args, lambda: _load(args))
+    if isinstance(started, int):
+        return started
+    (config, law), bus, where = started
     try:
         cbus = ControllerBus(config, bus)
         pacing = Pacing(args.pacing)
@@ -86,6 +75,15 @@ def main(argv: list[str] | None = None) -> int:
     if run.outcome not in SUCCESSFUL:
         return fail(PROGRAM, f"run ended with {run.outcome.value}: {run.reason}", EXIT_RUN_FAILED)
     return EXIT_OK
+
+
+def _load(args: argparse.Namespace) -> tuple[XYControllerConfig, ContouringLaw]:
+    config = load_xy_controller_config(
+        args.config, period_s=args.period, feedrate_m_min=args.feedrate, alpha=args.alpha,
+        cross_coupling=None if args.cross_coupling is None else args.cross_coupling == "on",
+        cross_coupling_factor=args.cross_coupling_factor,
+    )
+    return config, ContouringLaw(config)
 
 
 def build_contour_results(

@@ -15,11 +15,8 @@ from dataclasses import asdict, replace
 
 import numpy as np
 
-from canwire.bus import BusOpenError
-from canwire.config import ConfigError
 from canwire.daemon import (
-    EXIT_BAD_CONFIG, EXIT_NO_BUS, EXIT_OK, EXIT_RUN_FAILED, StopFlag, add_bus_arguments, fail, open_bus_from,
-    setup_logging, write_json,
+    EXIT_OK, EXIT_RUN_FAILED, StopFlag, add_bus_arguments, fail, load_then_open_bus, setup_logging, write_json,
 )
 from controller.bus_io import ControllerBus
 from controller.contouring.config import AXES, XYControllerConfig, load_xy_controller_config
@@ -44,13 +41,10 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args.log_level, PROGRAM)
     stop = StopFlag()
-    try:
-        config = load_xy_controller_config(args.config)
-        bus, where = open_bus_from(args)
-    except (ConfigError, ValueError) as exc:
-        return fail(PROGRAM, str(exc), EXIT_BAD_CONFIG)
-    except BusOpenError as exc:
-        return fail(PROGRAM, str(exc), EXIT_NO_BUS)
+    started = load_then_open_bus(PROGRAM, args, lambda: load_xy_controller_config(args.config))
+    if isinstance(started, int):
+        return started
+    config, bus, where = started
     stop.notifier.ready(f"identifying friction of {config.path.parent.name} on {where}")
     try:
         identified = identify_all(config, ControllerBus(config, bus), Pacing(args.pacing), stop)

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
 import numpy as np
 
 from controller.fidelity import FidelityCase, compare
 from controller.identification.estimate import FrequencyResponse
+from controller.results import write_columns_csv
 
 
 def pair_name(output: str, input_: str) -> str:
@@ -55,9 +55,4 @@ def write_csv(entry: dict, path: str | Path) -> None:
     for pair, data in table["pairs"].items():
         tag = pair.replace("/", "_per_")
         columns += [(f"{tag}_{key}", data[key]) for key in ("mag_db", "phase_deg", "coherence", "model_mag_db", "model_phase_deg")]
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(name for name, _ in columns)
-        writer.writerows(zip(*(values for _, values in columns)))
+    write_columns_csv(columns, path)
