@@ -291,6 +291,11 @@ def test_realtime_and_lockstep_agree_when_their_delays_agree(tmp_path):
     25 % of its peak (RMS). Measured on this machine under load: 0.5 % and 7 %. The step comes
     late (0.1 s), after the first cycles in which a cold process may answer late.
 
+    The precondition on the machine (retried, then a skip that says what it measured): few
+    incomplete cycles, and 99 % of the commands within the period of their SYNC. Without the
+    second, one CI run drifted to 3.1 % in x (its delays were not reported); a command that
+    lands in the next period is one that no single lockstep delay stands for.
+
     And the delay is what makes them agree: lockstep with the delay one period longer is at
     least three times further from the realtime run (measured here: 15-30 times).
     """
@@ -302,7 +307,7 @@ def test_realtime_and_lockstep_agree_when_their_delays_agree(tmp_path):
         realtime = run_pair(tmp_path / "rt", *common, "--pacing", "realtime", "--trace", str(tmp_path / "rt.csv"),
                             emulator_args=("--pacing", "realtime", "--period", str(REALTIME_PERIOD_S)),
                             controller_config=config)
-        held, how = realtime_held(realtime, MAX_INCOMPLETE_FRACTION)
+        held, how = realtime_held(realtime, MAX_INCOMPLETE_FRACTION, REALTIME_PERIOD_S)
         if held:
             break
     else:
@@ -318,8 +323,8 @@ def test_realtime_and_lockstep_agree_when_their_delays_agree(tmp_path):
     assert lockstep.returncode == 0 and late.returncode == 0, lockstep.stderr + late.stderr
     rt, ls, off = (read_trace(tmp_path / f"{name}.csv") for name in ("rt", "ls", "late"))
     step = lockstep.controller["metrics"]["true"]
-    assert rms_difference(rt["true_x_m"], ls["true_x_m"]) < 0.02 * 100e-6
-    assert rms_difference(rt["true_theta_y"], ls["true_theta_y"]) < 0.25 * step["theta_y"]["peak_rad"]
+    assert rms_difference(rt["true_x_m"], ls["true_x_m"]) < 0.02 * 100e-6, f"realtime run: {how}"
+    assert rms_difference(rt["true_theta_y"], ls["true_theta_y"]) < 0.25 * step["theta_y"]["peak_rad"], f"realtime run: {how}"
     for signal_name in ("true_x_m", "true_theta_y"):
         matched, mismatched = rms_difference(rt[signal_name], ls[signal_name]), rms_difference(rt[signal_name], off[signal_name])
         assert 3 * matched < mismatched, signal_name
