@@ -4,12 +4,13 @@
 #   make identify - identify G through the bus for Fig. 13's L_fx, Bode plots and the model check in results/identify
 #   make contour  - the XY table's four control configurations on the circle, table and plots in results/contour
 #   make friction-id - identify the XY table's friction through the bus, results/friction_id
+#   make identify-xy - identify the XY table's axes through the bus against K/(s(tau s + 1)), results/identify_xy
 #   make test-vcan - the integration suite on real SocketCAN (vcan0), in a VM if this kernel has none
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test test-vcan install benchmark identify contour friction-id
+.PHONY: run test test-vcan install benchmark identify identify-xy contour friction-id
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -23,6 +24,9 @@ run: install
 
 identify: install
 	$(BIN)/canrig-identify --out results/identify --check
+
+identify-xy: install
+	$(BIN)/canrig-identify --emulator-config rigs/xy_table/emulator.toml --config rigs/xy_table/identify.toml --out results/identify_xy --check
 
 contour: install
 	$(BIN)/canrig-contour --out results/contour

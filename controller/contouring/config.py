@@ -109,3 +109,8 @@ def _scenario(s: Section, overrides: Mapping[str, Any]) -> ContourScenario:
     feedrate = float(overrides.get("feedrate_m_min") or s.positive("feedrate_m_min")) / 60.0
     revolutions = s.positive("revolutions")
     return ContourScenario(radius, feedrate, revolutions, revolutions * 2 * math.pi * radius / feedrate)
+
+
+def signal_scale(config: BusMap, message: str, signal: str) -> float:
+    """A signal's DBC factor: one count of an encoder, one step of a setpoint."""
+    return config.db.get_message_by_name(message).get_signal_by_name(signal).scale

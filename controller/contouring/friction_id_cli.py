@@ -19,7 +19,7 @@ from canwire.daemon import (
     EXIT_OK, EXIT_RUN_FAILED, StopFlag, add_bus_arguments, fail, load_then_open_bus, setup_logging, write_json,
 )
 from controller.bus_io import ControllerBus
-from controller.contouring.config import AXES, XYControllerConfig, load_xy_controller_config
+from controller.contouring.config import AXES, XYControllerConfig, load_xy_controller_config, signal_scale
 from controller.contouring.friction_id import BreakAwayThenSteps, FrictionExperiment, identify_from_trace
 from controller.loop import ControlLoop, Outcome, Pacing
 
@@ -64,9 +64,9 @@ def main(argv: list[str] | None = None) -> int:
 def identify_all(config: XYControllerConfig, cbus: ControllerBus, pacing: Pacing, stop: StopFlag) -> list[dict]:
     experiment = FrictionExperiment()
     run_config = replace(config, scenario=replace(config.scenario, duration_s=experiment.duration_s()))
-    count_m = {axis: _scale(config, config.sensors[pos].message, config.sensors[pos].signal)
+    count_m = {axis: signal_scale(config, config.sensors[pos].message, config.sensors[pos].signal)
                for axis, (pos, _) in AXES.items()}
-    command_step = {axis: _scale(config, config.drives[drive].command_message, config.drives[drive].setpoint_signal)
+    command_step = {axis: signal_scale(config, config.drives[drive].command_message, config.drives[drive].setpoint_signal)
                     for axis, (_, drive) in AXES.items()}
     identified = []
     for axis in AXES:
@@ -85,11 +85,6 @@ def identify_all(config: XYControllerConfig, cbus: ControllerBus, pacing: Pacing
                      axis, direction, result.stiction, result.coulomb, result.gain)
             identified.append(asdict(result))
     return identified
-
-
-def _scale(config: XYControllerConfig, message: str, signal: str) -> float:
-    """A signal's DBC factor: one count of an encoder, one step of a setpoint."""
-    return config.db.get_message_by_name(message).get_signal_by_name(signal).scale
 
 
 def model_levels(config: XYControllerConfig) -> dict:

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.analysis.margins import coupled_state_space, discretize_with_delay
+from controller.analysis.margins import coupled_state_space
 from controller.config import ControllerConfig
-from controller.fidelity import FidelityCase, Tolerance, register
+from controller.fidelity import FidelityCase, Tolerance, register, sampled_state_space_response
 from controller.identification.config import INPUTS, OUTPUTS
 from controller.models.fine_stage import FineStageModelParams
 
@@ -25,13 +25,7 @@ def sampled_response(
 ) -> np.ndarray:
     """G_d(e^{j w T}) of shape (n_f, 2, 2): rows (x_m, theta_y), columns (f_x, tau_y)."""
     A, B, C = coupled_state_space(p, L_fx)
-    Ad, B_late, B_early, n = discretize_with_delay(A, B, period_s, delay_s)
-    z = np.exp(2j * np.pi * np.asarray(freqs_hz, dtype=float) * period_s)
-    eye = np.eye(Ad.shape[0])
-    out = np.empty((z.size, C.shape[0], B.shape[1]), dtype=complex)
-    for k, zk in enumerate(z):
-        out[k] = C @ np.linalg.solve(zk * eye - Ad, B_late + B_early / zk) * zk ** (-n)
-    return out
+    return sampled_state_space_response(A, B, C, period_s, delay_s, freqs_hz)
 
 
 def fine_stage_case(config: ControllerConfig, L_fx: float) -> FidelityCase:
@@ -45,4 +39,4 @@ def fine_stage_case(config: ControllerConfig, L_fx: float) -> FidelityCase:
     )
 
 
-register("fine_stage", fine_stage_case)
+register("fine_stage", fine_stage_case, ControllerConfig)

@@ -17,15 +17,14 @@ OUTPUTS = ("x_m", "theta_y")
 
 
 @dataclass(frozen=True)
-class IdentificationConfig:
-    closed_loop: bool  # excite around the stabilising PIDs (indirect method) or open loop
+class MultisineExperiment:
+    """What every rig's identification shares: the multisine, its lines and how long to run it."""
+
     multisine_period_s: float
     settle_periods: int  # discarded: the transient from rest
     periods: int  # analysed, averaged by Welch (>= 2 for a coherence)
     freqs_hz: np.ndarray
     amplitudes: dict[str, float]  # per multisine line, per plant input
-    L_fx: tuple[float, ...]  # virtual actuation points to identify
-    fidelity: str  # the registered model to compare with (controller/fidelity)
 
     def excitation(self, input_: str) -> Multisine:
         return Multisine(self.freqs_hz, self.amplitudes[input_], self.multisine_period_s)
@@ -35,29 +34,53 @@ class IdentificationConfig:
         return (self.settle_periods + self.periods) * self.multisine_period_s
 
 
-def load_identification_config(path: str | Path, controller: ControllerConfig, **overrides: object) -> IdentificationConfig:
-    """Read [identification]; overrides (periods, settle_periods, L_fx, closed_loop) replace keys."""
-    s = load_toml(path).section("identification")
-    period = controller.timing.period_s
+@dataclass(frozen=True)
+class IdentificationConfig(MultisineExperiment):
+    """The fine stage's: its operating points L_fx, open or closed loop."""
+
+    closed_loop: bool  # excite around the stabilising PIDs (indirect method) or open loop
+    L_fx: tuple[float, ...]  # virtual actuation points to identify
+    fidelity: str  # the registered model to compare with (controller/fidelity)
+
+
+def identification_rig(path: str | Path, kinds: tuple[str, ...]) -> str:
+    """Which rig an identification config is for: [identification] rig, the first kind if absent."""
+    return load_toml(path).section("identification").choice("rig", kinds, kinds[0])
+
+
+def load_multisine_experiment(
+    s: Section, period_s: float, inputs: tuple[str, ...], overrides: dict
+) -> dict:
+    """The MultisineExperiment fields of an [identification] table; overrides: periods, settle_periods."""
     multisine_period = s.positive("multisine_period_s")
-    if abs(multisine_period / period - round(multisine_period / period)) > 1e-9:
-        raise s.error("multisine_period_s", f"must be a whole number of loop periods ({period} s), got {multisine_period}")
+    if abs(multisine_period / period_s - round(multisine_period / period_s)) > 1e-9:
+        raise s.error("multisine_period_s", f"must be a whole number of loop periods ({period_s} s), got {multisine_period}")
     f_max = s.positive("f_max_hz")
-    if f_max >= 0.5 / period:
-        raise s.error("f_max_hz", f"must be below the Nyquist frequency {0.5 / period} Hz, got {f_max}")
-    freqs = log_frequency_grid(s.positive("f_min_hz"), f_max, s.positive("lines_per_decade", int), 1.0 / multisine_period)
-    config = IdentificationConfig(
-        closed_loop=_override(overrides, "closed_loop", lambda: s.get("closed_loop", bool)),
+    if f_max >= 0.5 / period_s:
+        raise s.error("f_max_hz", f"must be below the Nyquist frequency {0.5 / period_s} Hz, got {f_max}")
+    fields = dict(
         multisine_period_s=multisine_period,
         settle_periods=_override(overrides, "settle_periods", lambda: s.positive("settle_periods", int)),
         periods=_override(overrides, "periods", lambda: s.positive("periods", int)),
-        freqs_hz=freqs,
-        amplitudes={name: s.section("amplitude").positive(name) for name in INPUTS},
+        freqs_hz=log_frequency_grid(s.positive("f_min_hz"), f_max, s.positive("lines_per_decade", int), 1.0 / multisine_period),
+        amplitudes={name: s.section("amplitude").positive(name) for name in inputs},
+    )
+    if fields["periods"] < 2:
+        raise s.error("periods", f"must be at least 2 (coherence needs averaging), got {fields['periods']}")
+    if not math.isfinite((fields["settle_periods"] + fields["periods"]) * multisine_period):
+        raise ConfigError(f"{s.path}: identification: experiment length is not finite")
+    return fields
+
+
+def load_identification_config(path: str | Path, controller: ControllerConfig, **overrides: object) -> IdentificationConfig:
+    """Read [identification]; overrides (periods, settle_periods, L_fx, closed_loop) replace keys."""
+    s = load_toml(path).section("identification")
+    config = IdentificationConfig(
+        **load_multisine_experiment(s, controller.timing.period_s, INPUTS, overrides),
+        closed_loop=_override(overrides, "closed_loop", lambda: s.get("closed_loop", bool)),
         L_fx=tuple(_override(overrides, "L_fx", lambda: _float_list(s, "L_fx"))),
         fidelity=s.get("fidelity", str),
     )
-    if config.periods < 2:
-        raise s.error("periods", f"must be at least 2 (coherence needs averaging), got {config.periods}")
     _check_limits(s, config, controller)
     return config
 
@@ -85,5 +108,3 @@ def _check_limits(s: Section, config: IdentificationConfig, controller: Controll
                 f"amplitude.{name}",
                 f"multisine peak {peak:.4g} over {config.freqs_hz.size} lines exceeds the command limit {limits[name]}",
             )
-    if not math.isfinite(config.experiment_s):
-        raise ConfigError(f"{s.path}: identification: experiment length is not finite")

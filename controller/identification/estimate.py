@@ -53,7 +53,8 @@ def _ratio_to_excitation(e: np.ndarray, x: np.ndarray, fs: float, nperseg: int, 
 
 
 def _coherence(e: np.ndarray, y: np.ndarray, fs: float, nperseg: int, bins: np.ndarray) -> np.ndarray:
-    _, c = signal.coherence(e, y, fs=fs, window="boxcar", nperseg=nperseg, noverlap=0, detrend=False)
+    with np.errstate(invalid="ignore"):  # an output that never moves (an axis held still) has none: NaN
+        _, c = signal.coherence(e, y, fs=fs, window="boxcar", nperseg=nperseg, noverlap=0, detrend=False)
     return c[bins]
 
 

@@ -11,7 +11,8 @@ matplotlib.use("Agg")  # daemons and CI have no display
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from controller.identification.report import mag_db  # noqa: E402
+from controller.fidelity import FidelityCase  # noqa: E402
+from controller.identification.report import mag_db, pair_name  # noqa: E402
 
 DENSE_POINTS = 400
 
@@ -30,23 +31,26 @@ def _dense(freqs_hz: Sequence[float]) -> np.ndarray:
     return np.logspace(np.log10(min(freqs_hz)), np.log10(max(freqs_hz)), DENSE_POINTS)
 
 
-def plot_bode(entry: dict, model: Callable[[np.ndarray], np.ndarray], title: str, path: str | Path) -> None:
-    """A 2x2 grid of pairs, each magnitude over phase: identified points, model line."""
+def plot_bode(entry: dict, case: FidelityCase, title: str, path: str | Path) -> None:
+    """Each compared pair a column, magnitude over phase: identified points, model line."""
     table = entry["frequency_response"]
     f = np.asarray(table["freqs_hz"])
     dense = _dense(f)
-    G = model(dense)
-    pairs = list(table["pairs"].items())
-    fig, axes = plt.subplots(4, 2, sharex=True, figsize=(11, 10))
-    for n, (name, data) in enumerate(pairs):
-        i, j = divmod(n, 2)
-        ax_m, ax_p = axes[2 * i, j], axes[2 * i + 1, j]
+    G = case.response(dense)
+    pairs = case.checked_pairs()
+    columns = 2
+    rows = -(-len(pairs) // columns)
+    fig, axes = plt.subplots(2 * rows, columns, sharex=True, figsize=(11, 5 * rows), squeeze=False)
+    for n, (i, j, out, inp) in enumerate(pairs):
+        data = table["pairs"][pair_name(out, inp)]
+        row, column = divmod(n, columns)
+        ax_m, ax_p = axes[2 * row, column], axes[2 * row + 1, column]
         ax_m.semilogx(dense, mag_db(G[:, i, j]), "k-", lw=1, label="model (ZOH + delay)")
         ax_m.semilogx(f, data["mag_db"], "o", ms=3, label="identified")
         curve = _unwrapped_deg(G[:, i, j])
         ax_p.semilogx(dense, curve, "k-", lw=1)
         ax_p.semilogx(f, _on_branch(data["phase_deg"], f, dense, curve), "o", ms=3)
-        ax_m.set_title(name)
+        ax_m.set_title(pair_name(out, inp))
         ax_m.set_ylabel("dB")
         ax_p.set_ylabel("deg")
         for ax in (ax_m, ax_p):

@@ -27,21 +27,22 @@ def response_table(fr: FrequencyResponse, case: FidelityCase) -> dict:
     """Measured and model Bode data per pair, at the identified lines."""
     model = case.response(fr.freqs_hz)
     pairs = {}
-    for i, out in enumerate(fr.outputs):
-        for j, inp in enumerate(fr.inputs):
-            pairs[pair_name(out, inp)] = {
-                "mag_db": mag_db(fr.G[:, i, j]).tolist(),
-                "phase_deg": phase_deg(fr.G[:, i, j]).tolist(),
-                "coherence": fr.coherence[:, i, j].tolist(),
-                "model_mag_db": mag_db(model[:, i, j]).tolist(),
-                "model_phase_deg": phase_deg(model[:, i, j]).tolist(),
-            }
+    for i, j, out, inp in case.checked_pairs():
+        measured = fr.pair(out, inp)
+        pairs[pair_name(out, inp)] = {
+            "mag_db": mag_db(measured).tolist(),
+            "phase_deg": phase_deg(measured).tolist(),
+            "coherence": fr.coherence[:, fr.outputs.index(out), fr.inputs.index(inp)].tolist(),
+            "model_mag_db": mag_db(model[:, i, j]).tolist(),
+            "model_phase_deg": phase_deg(model[:, i, j]).tolist(),
+        }
     return {"freqs_hz": fr.freqs_hz.tolist(), "pairs": pairs}
 
 
-def summary(L_fx: float, fr: FrequencyResponse, case: FidelityCase, gaps_filled: int) -> dict:
+def summary(fr: FrequencyResponse, case: FidelityCase, gaps_filled: int, **operating_point: object) -> dict:
+    """One identified point: `operating_point` names it (the fine stage: L_fx=...)."""
     return {
-        "L_fx": L_fx,
+        **operating_point,
         "frequency_response": response_table(fr, case),
         "fidelity": compare(fr, case),
         "missing_samples_interpolated": gaps_filled,

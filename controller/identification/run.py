@@ -16,7 +16,7 @@ import numpy as np
 from canwire.pacing import Pacing
 from controller.bus_io import ControllerBus
 from controller.config import ControllerConfig
-from controller.identification.config import INPUTS, OUTPUTS, IdentificationConfig
+from controller.identification.config import INPUTS, OUTPUTS, IdentificationConfig, MultisineExperiment
 from controller.identification.estimate import Experiment, FrequencyResponse, estimate_frequency_response, fill_gaps
 from controller.identification.law import EXCITE, IdentificationLaw, excitation_reference
 from controller.law import FineStageLaw, build_decoupler, design_gains
@@ -35,7 +35,7 @@ class IdentificationFailed(RuntimeError):
 
 @dataclass
 class Identified:
-    L_fx: float
+    operating_point: float  # the fine stage's L_fx; the XY table has one (its bias) and records 0
     response: FrequencyResponse
     runs: list[RunResult]
     gaps_filled: int  # measured samples missing (incomplete feedback) and interpolated
@@ -75,7 +75,7 @@ def identify(
         law = IdentificationLaw(decoupler, stabiliser(cfg, decoupler) if ident.closed_loop else None)
         loop = ControlLoop(
             cfg, bus, law, excitation_reference(excited, ident.excitation(excited)), pacing,
-            should_stop=should_stop, progress=_progress_logger(ident, L_fx, excited),
+            should_stop=should_stop, progress=progress_logger(ident, f"L_fx = {L_fx:.3f} m, exciting {excited}"),
         )
         run = loop.run()
         if run.outcome is not Outcome.COMPLETED:
@@ -107,7 +107,7 @@ def experiment_from_trace(
     return Experiment(excited, excitation, {"f_x": f_x, "tau_y": tau_y}, outputs), missing
 
 
-def _progress_logger(ident: IdentificationConfig, L_fx: float, excited: str) -> Callable[[float, float], None]:
+def progress_logger(ident: MultisineExperiment, label: str) -> Callable[[float, float], None]:
     """One log line per multisine period: long sweeps show where they are."""
     period = ident.multisine_period_s
     state = {"next": 0.0}
@@ -117,7 +117,7 @@ def _progress_logger(ident: IdentificationConfig, L_fx: float, excited: str) -> 
             done = int(round(t / period))
             total = ident.settle_periods + ident.periods
             phase = "settling" if done < ident.settle_periods else "measuring"
-            log.info("L_fx = %.3f m, exciting %s: period %d/%d (%s)", L_fx, excited, done + 1, total, phase)
+            log.info("%s: period %d/%d (%s)", label, done + 1, total, phase)
             state["next"] += period
 
     return progress

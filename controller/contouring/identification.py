@@ -1,0 +1,150 @@
+"""Frequency-response identification of the XY table's axes through the bus (issue 4's second case).
+
+Each axis Y/U = K/(s(tau s + 1)) is linear only while the axis slides one way: the friction
+is then a constant force. So one experiment per axis, open loop: the excited axis gets a bias
+command plus the multisine, with the bias minus the multisine's peak above the axis's stiction
+(checked at start), so that it breaks away at once and never stops; the other axis gets zero
+and sticks. The position then grows without bound (a ramp plus the periodic response), which
+a spectrum of one period would smear over every line; the increment y[k] - y[k-1] is periodic
+(the ramp becomes a constant, on the DC bin only). So G is estimated on the increments with the
+shared joint input-output estimator, and G = G_increment / (1 - z^-1) exactly, at z = e^{j w T}.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from canwire.config import Section, load_toml
+from canwire.pacing import Pacing
+from controller.bus_io import ControllerBus
+from controller.contouring.config import AXES, XYControllerConfig, signal_scale
+from controller.fidelity.xy_table import INPUTS, OUTPUTS
+from controller.identification.config import MultisineExperiment, load_multisine_experiment
+from controller.identification.estimate import Experiment, FrequencyResponse, estimate_frequency_response, fill_gaps
+from controller.identification.excitation import Multisine
+from controller.identification.run import Identified, IdentificationFailed, progress_logger
+from controller.loop import ControlLoop, Outcome, Trace
+
+log = logging.getLogger("canrig.identify")
+
+EXCITE = {drive: f"excite_{drive}" for drive in INPUTS}
+
+
+@dataclass(frozen=True)
+class AxisIdentificationConfig(MultisineExperiment):
+    bias: dict[str, float]  # PWM# per drive role: keeps the excited axis sliding one way
+    fidelity: str  # the registered model to compare with (controller/fidelity)
+
+    def travel_m(self, config: XYControllerConfig) -> dict[str, float]:
+        """How far each axis slides during its experiment, at the velocity its bias holds."""
+        return {axis: config.axes[axis].gain * (self.bias[drive] - config.axes[axis].friction.coulomb_positive)
+                * self.experiment_s for axis, (_, drive) in AXES.items()}
+
+
+def load_axis_identification_config(
+    path: str | Path, controller: XYControllerConfig, **overrides: object
+) -> AxisIdentificationConfig:
+    """Read [identification] of an XY identification config; overrides: periods, settle_periods."""
+    s = load_toml(path).section("identification")
+    bias = s.section("bias")
+    config = AxisIdentificationConfig(
+        **load_multisine_experiment(s, controller.timing.period_s, INPUTS, overrides),
+        bias={drive: bias.positive(drive) for drive in INPUTS},
+        fidelity=s.get("fidelity", str),
+    )
+    _check_sliding(s, config, controller)
+    return config
+
+
+def _check_sliding(s: Section, config: AxisIdentificationConfig, controller: XYControllerConfig) -> None:
+    """The command must stay above the stiction (the axis slides throughout) and within the drive's limit."""
+    for axis, (_, drive) in AXES.items():
+        peak = config.excitation(drive).peak(controller.timing.period_s)
+        bias, stiction = config.bias[drive], controller.axes[axis].friction.stiction_positive
+        if bias - peak <= stiction:
+            raise s.error(f"bias.{drive}", f"{bias:g} minus the multisine's peak {peak:.4g} must exceed the "
+                                           f"stiction {stiction:g} PWM#, or the axis stops and the model does not hold")
+        if bias + peak > controller.command_limit:
+            raise s.error(f"bias.{drive}", f"{bias:g} plus the multisine's peak {peak:.4g} exceeds the "
+                                           f"command limit {controller.command_limit:g} PWM#")
+
+
+class SlidingExcitationLaw:
+    """Open loop: the excited drive at its bias plus the excitation, rounded to the setpoint's
+    step on the bus (so the trace holds what the drive received); the other drive at zero."""
+
+    def __init__(self, excited_drive: str, bias: float, command_step: float):
+        self.excited_drive = excited_drive
+        self.bias = bias
+        self.command_step = command_step
+
+    def reset(self) -> None:
+        pass
+
+    def update(self, t: float, references: dict[str, float], measurements: dict[str, float]) -> dict[str, float]:
+        command = round((self.bias + references[EXCITE[self.excited_drive]]) / self.command_step) * self.command_step
+        return {drive: (command if drive == self.excited_drive else 0.0) for drive in INPUTS}
+
+
+def excitation_reference(excited_drive: str, multisine: Multisine) -> Callable[[float], dict[str, float]]:
+    def reference(t: float) -> dict[str, float]:
+        return {EXCITE[drive]: (multisine(t) if drive == excited_drive else 0.0) for drive in INPUTS}
+
+    return reference
+
+
+def identify_axes(
+    config: XYControllerConfig,
+    ident: AxisIdentificationConfig,
+    bus: ControllerBus,
+    pacing: Pacing,
+    should_stop: Callable[[], bool] = lambda: False,
+) -> Identified:
+    period = config.timing.period_s
+    run_config = replace(config, scenario=replace(config.scenario, duration_s=ident.experiment_s))
+    experiments, runs, gaps = [], [], 0
+    for axis, (_, drive) in AXES.items():
+        command = config.drives[drive]
+        law = SlidingExcitationLaw(drive, ident.bias[drive], signal_scale(config, command.command_message, command.setpoint_signal))
+        loop = ControlLoop(run_config, bus, law, excitation_reference(drive, ident.excitation(drive)), pacing,
+                           should_stop=should_stop, progress=progress_logger(ident, f"axis {axis}, exciting {drive}"))
+        run = loop.run()
+        if run.outcome is not Outcome.COMPLETED:
+            raise IdentificationFailed(run.outcome, run.reason)
+        experiment, missing = experiment_from_trace(run.trace, drive, ident, period)
+        experiments.append(experiment)
+        runs.append(run)
+        gaps += missing
+    segment = round(ident.multisine_period_s / period)
+    increments = estimate_frequency_response(experiments, ident.freqs_hz, period, segment)
+    return Identified(0.0, positions_from_increments(increments, period), runs, gaps)
+
+
+def experiment_from_trace(
+    trace: Trace, excited_drive: str, ident: AxisIdentificationConfig, period_s: float
+) -> tuple[Experiment, int]:
+    """The analysed periods: excitation, commands sent, and the position increments (one
+    sample before the window is kept, so the first increment is inside it)."""
+    n = round(ident.multisine_period_s / period_s)
+    start, stop = ident.settle_periods * n, (ident.settle_periods + ident.periods) * n
+    inputs = {drive: np.asarray(trace.commands[drive], dtype=float)[start:stop] for drive in INPUTS}
+    outputs, missing = {}, 0
+    for position in OUTPUTS:
+        filled, gaps = fill_gaps(np.asarray(trace.measured[position], dtype=float)[start - 1:stop])
+        outputs[position] = np.diff(filled)
+        missing += gaps
+    excitation = np.asarray(trace.references[EXCITE[excited_drive]], dtype=float)[start:stop]
+    if excitation.size != ident.periods * n:
+        raise IdentificationFailed(Outcome.COMPLETED, f"trace holds {excitation.size} samples, expected {ident.periods * n}")
+    return Experiment(excited_drive, excitation, inputs, outputs), missing
+
+
+def positions_from_increments(increments: FrequencyResponse, period_s: float) -> FrequencyResponse:
+    """Y = (Y[k] - Y[k-1]) / (1 - z^-1): exact for sampled sequences, no approximation of s."""
+    z = np.exp(2j * np.pi * increments.freqs_hz * period_s)
+    return replace(increments, G=increments.G / (1.0 - 1.0 / z)[:, None, None])
