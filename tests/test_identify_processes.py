@@ -90,30 +90,49 @@ def test_closed_loop_identification_through_the_bus_meets_the_tolerance(tmp_path
 
 
 REALTIME_TOML = ROOT / "rigs" / "fine_stage" / "identify_250hz.toml"
+REALTIME_PERIOD_S = 0.004
+REALTIME_ATTEMPTS = 2
 REALTIME_MAX_INCOMPLETE = 0.02  # more than this and the machine did not hold 250 Hz: skip, saying so
 REALTIME_CHECKED_MAX_HZ = 10.0  # where a +-1 ms jitter of the realtime loop delay costs < 4 deg
 
 
 def test_realtime_identification_at_250_hz_agrees_with_the_model_at_low_frequency(tmp_path):
     """The whole command (canrig-identify) in realtime: the delay is then the machine's, not one
-    period, so only the lines up to 10 Hz are held to the issue's 1 dB / 5 deg."""
-    out = tmp_path / "out"
-    command = [sys.executable, "-m", "launcher.identify", "--config", str(REALTIME_TOML), "--period", "0.004",
-               "--pacing", "realtime", "--out", str(out), "--settle-periods", "1", "--periods", "2",
-               "--no-plots", "--json"]
-    done = subprocess.run(command, capture_output=True, text=True, env=env(), cwd=ROOT, timeout=300)
-    assert done.returncode in (0, 1), done.stderr  # 1: the 1-100 Hz check failed, which realtime may
-    report = json.loads(done.stdout)
-    assert report["pacing"] == "realtime" and report["period_s"] == 0.004
-    cycles = 2 * 3 * 250  # two experiments of three multisine periods of 250 cycles
-    incomplete = report["incomplete_feedback_cycles"] / cycles
-    if incomplete > REALTIME_MAX_INCOMPLETE:
-        pytest.skip(f"250 Hz realtime not held here: {incomplete:.1%} of cycles without complete feedback")
+    period, so only the lines up to 10 Hz are held to the issue's 1 dB / 5 deg.
+
+    The precondition on the machine (retried once, then a skip that says what it measured): few
+    incomplete cycles, and 99 % of the commands within the period of their SYNC (a command in
+    the next period is a delay the model's does not stand for)."""
+    for attempt in range(REALTIME_ATTEMPTS):
+        out = tmp_path / f"attempt{attempt}"
+        held, how = _realtime_identification(out)
+        if held:
+            break
+    else:
+        pytest.skip(f"250 Hz realtime not held here in {REALTIME_ATTEMPTS} attempts; last: {how}")
     table = json.loads((out / "identification.json").read_text())["runs"][0]["frequency_response"]
     low = np.array(table["freqs_hz"]) <= REALTIME_CHECKED_MAX_HZ
     for pair in PAIRS:
         data = table["pairs"][pair]
         db = (np.array(data["mag_db"]) - np.array(data["model_mag_db"]))[low]
         deg = wrap_deg(np.array(data["phase_deg"]) - np.array(data["model_phase_deg"]))[low]
-        assert np.all(np.abs(db) <= 1.0), (pair, db)
-        assert np.all(np.abs(deg) <= 5.0), (pair, deg)
+        assert np.all(np.abs(db) <= 1.0), (pair, db, how)
+        assert np.all(np.abs(deg) <= 5.0), (pair, deg, how)
+
+
+def _realtime_identification(out) -> tuple[bool, str]:
+    """One realtime canrig-identify run: did the machine hold it, and what it measured."""
+    command = [sys.executable, "-m", "launcher.identify", "--config", str(REALTIME_TOML), "--period", str(REALTIME_PERIOD_S),
+               "--pacing", "realtime", "--out", str(out), "--settle-periods", "1", "--periods", "2",
+               "--no-plots", "--json"]
+    done = subprocess.run(command, capture_output=True, text=True, env=env(), cwd=ROOT, timeout=300)
+    assert done.returncode in (0, 1), done.stderr  # 1: the 1-100 Hz check failed, which realtime may
+    report = json.loads(done.stdout)
+    assert report["pacing"] == "realtime" and report["period_s"] == REALTIME_PERIOD_S
+    cycles = 2 * 3 * 250  # two experiments of three multisine periods of 250 cycles
+    incomplete = report["incomplete_feedback_cycles"] / cycles
+    delay = json.loads((out / "emulator.json").read_text())["command_delay_after_sync_s"]
+    how = (f"{incomplete:.1%} of cycles without complete feedback, SYNC-to-command delay "
+           f"p50 {1e3 * delay['p50']:.2f} ms, p99 {1e3 * delay['p99']:.2f} ms")
+    held = incomplete <= REALTIME_MAX_INCOMPLETE and delay["p99"] < REALTIME_PERIOD_S
+    return held, how
