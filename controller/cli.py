@@ -11,7 +11,9 @@ import json
 import logging
 import sys
 
+from canwire.config import ConfigError, load_toml
 from canwire.daemon import (
+    EXIT_BAD_CONFIG,
     EXIT_OK,
     EXIT_RUN_FAILED,
     StopFlag,
@@ -28,6 +30,7 @@ from controller.loop import ControlLoop, Outcome, Pacing, RunResult
 from controller.results import build_results, write_trace_csv
 
 PROGRAM = "canrig-controller"
+CONTROLLER_RIGS = ("fine_stage", "xy_table")  # what a controller config's `rig` may name
 log = logging.getLogger("canrig.controller")
 SUCCESSFUL = (Outcome.COMPLETED, Outcome.STOPPED)
 
@@ -49,6 +52,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        rig = config_rig(argv)
+    except ConfigError as exc:
+        return fail(PROGRAM, str(exc), EXIT_BAD_CONFIG)
+    if rig == "xy_table":  # one command for every rig's controller, as the systemd unit needs
+        from controller.contouring.cli import main as contour_main
+
+        return contour_main(argv)
     args = build_parser().parse_args(argv)
     setup_logging(args.log_level, PROGRAM)
     stop = StopFlag()
@@ -74,6 +85,19 @@ def main(argv: list[str] | None = None) -> int:
     if run.outcome not in SUCCESSFUL:
         return fail(PROGRAM, f"run ended with {run.outcome.value}: {run.reason}", EXIT_RUN_FAILED)
     return EXIT_OK
+
+
+def config_rig(argv: list[str] | None) -> str:
+    """The `rig` the controller config names (the fine stage if none). A config that cannot be
+    read goes on to the fine stage's loader, which fails with one line naming the problem."""
+    peek = argparse.ArgumentParser(add_help=False)
+    peek.add_argument("--config")
+    known, _ = peek.parse_known_args(argv)
+    try:
+        top = load_toml(known.config) if known.config else None
+    except ConfigError:
+        top = None
+    return "fine_stage" if top is None else top.choice("rig", CONTROLLER_RIGS, "fine_stage")
 
 
 def _load(args: argparse.Namespace) -> tuple[ControllerConfig, FineStageLaw, dict]:

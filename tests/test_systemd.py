@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from canwire.systemd import SystemdNotifier
-from daemons import ROOT, RIGS, UdpBus, env, stop
+from daemons import EMULATOR_READY, ROOT, RIGS, UdpBus, env, read_json, start_emulator, stop, wait_for_line
 
 UNITS = ROOT / "systemd"
 
@@ -104,6 +104,37 @@ def test_unit_files_pass_systemd_analyze_verify(tmp_path):
     # What the daemons read: the rig's configs under the instance name.
     emulator_unit = (tmp_path / "canrig-emulator@fine_stage.service").read_text()
     assert f"{ROOT}/rigs/%i/emulator.toml" in emulator_unit and (RIGS / "fine_stage" / "emulator.toml").exists()
+
+
+def unit_command(unit: str, rig: str, state_dir: Path, bus: UdpBus) -> list[str]:
+    """A unit's ExecStart for instance `rig`, as installed in /opt/canrig but pointed at this
+    checkout, its interpreter and `state_dir`, on `bus` instead of vcan0, in lockstep."""
+    line = next(l for l in (UNITS / unit).read_text().splitlines() if l.startswith("ExecStart="))
+    text = (line.removeprefix("ExecStart=").replace("%i", rig).replace("/opt/canrig/.venv/bin", str(Path(sys.executable).parent))
+            .replace("/opt/canrig", str(ROOT)).replace("/var/lib/canrig", str(state_dir)))
+    assert "--interface socketcan --channel vcan0" in text and "--pacing realtime" in text
+    # Realtime at 1 kHz does not hold on this machine (README, Timing): lockstep, same frames.
+    text = text.replace("--interface socketcan --channel vcan0", " ".join(bus.args())).replace("--pacing realtime", "--pacing lockstep")
+    return text.split()
+
+
+@pytest.mark.processes
+@pytest.mark.parametrize(("rig", "controller"), [("fine_stage", "canrig-controller"), ("xy_table", "canrig-contour-controller")])
+def test_the_controller_unit_runs_each_rigs_controller(tmp_path, rig, controller):
+    bus = UdpBus.fresh()
+    emulator = start_emulator(bus, tmp_path, rig)
+    try:
+        wait_for_line(tmp_path / "emulator.log", EMULATOR_READY, 120.0, emulator)
+        done = subprocess.run(unit_command("canrig-controller@.service", rig, tmp_path, bus), capture_output=True,
+                              text=True, env=env(), cwd=ROOT, timeout=300)
+    finally:
+        stop(emulator)
+    assert done.returncode == 0, done.stderr
+    assert controller in done.stderr  # its log lines name the program
+    results = read_json(tmp_path / rig / "controller.json")
+    assert results["outcome"] == "completed" and "metrics" in results
+    for name in ("plot.png", "trace.csv"):
+        assert (tmp_path / rig / name).stat().st_size > 10_000, name
 
 
 def test_vcan_netdev_files_name_vcan0():

@@ -153,7 +153,7 @@ def test_bad_config_fails_with_one_line_naming_the_key(tmp_path, body, message):
     ("body", "args", "message"),
     [
         ("", ["--L-fx", "0.0"], "--L-fx and --closed-loop are for the fine stage"),
-        ('[identification]\nrig = "gantry"\n', [], "identification.rig: must be one of fine_stage, xy_table"),
+        ('rig = "gantry"\n', [], "rig: must be one of fine_stage, xy_table"),
         ('[identification]\nfidelity = "fine_stage"\n', [], "fidelity model 'fine_stage' is of another rig"),
     ],
 )

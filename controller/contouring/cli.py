@@ -42,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--cross-coupling-factor", type=float, help="scale W_P, W_I, W_D (e.g. 1.5)")
     parser.add_argument("--results", help="write the results here (JSON)")
     parser.add_argument("--trace", help="write the closed-loop trace here (CSV)")
+    parser.add_argument("--plot", help="write the contour error against the angle here (PNG)")
     parser.add_argument("--json", action="store_true", help="print the results as one JSON object on stdout")
     add_bus_arguments(parser)
     return parser
@@ -68,6 +69,10 @@ def main(argv: list[str] | None = None) -> int:
             write_json(args.results, results)
         if args.trace:
             write_trace_csv(run.trace, args.trace)
+        if args.plot and "metrics" in results:
+            from controller.contouring.plot import plot_contour_error  # matplotlib only when a plot is asked for
+
+            plot_contour_error(results, args.plot)
         if args.json:
             print(json.dumps(results, sort_keys=True), flush=True)
     finally:

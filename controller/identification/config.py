@@ -44,8 +44,8 @@ class IdentificationConfig(MultisineExperiment):
 
 
 def identification_rig(path: str | Path, kinds: tuple[str, ...]) -> str:
-    """Which rig an identification config is for: [identification] rig, the first kind if absent."""
-    return load_toml(path).section("identification").choice("rig", kinds, kinds[0])
+    """Which rig an identification config is for: its controller config's `rig`, the first kind if absent."""
+    return load_toml(path).choice("rig", kinds, kinds[0])
 
 
 def load_multisine_experiment(
