@@ -23,7 +23,7 @@ from controller.contouring.metrics import contour_error, contour_metrics
 from controller.contouring.reference import ANGLE, RADIUS, circle_centre, circle_reference
 from controller.laws.friction_compensation import FrictionModel, friction_feedforward
 from controller.laws.velocity import BackwardDifference
-from daemons import ROOT, env
+from daemons import ROOT, env, realtime_held, run_pair
 
 RIG = ROOT / "rigs" / "xy_table"
 CONFIG = RIG / "controller.toml"
@@ -176,3 +176,35 @@ def test_friction_identification_through_the_bus_recovers_the_emulated_levels(tm
         assert abs(i["stiction"] - p[f"stiction_{side}"]) <= 1.0, i  # one step of the PWM# command
         assert abs(i["coulomb"] - p[f"coulomb_{side}"]) <= 0.5, i
         assert i["gain"] == pytest.approx(gain, rel=0.01), i
+
+
+XY_REALTIME_PERIOD_S = 0.004  # 250 Hz: what this 2-core machine holds over udp_multicast (README "Timing")
+XY_REALTIME_ATTEMPTS = 3
+
+
+@pytest.mark.processes
+def test_contouring_in_realtime_reaches_the_lockstep_contour_error(tmp_path):
+    """The servo-only circle in realtime at 250 Hz against lockstep at the SYNC-to-command delay
+    the realtime run showed: IAE and maximum of the contour error within 5 %.
+
+    Measured here (four runs): maximum within 0.2 %, IAE 1.3-2.3 % lower in realtime, because the
+    cycles without complete feedback (3-5 of 1071) have no true position and drop out of its sum.
+    The delay itself hardly matters at this table's speed (one period more changes the IAE by
+    0.3 %), so unlike the fine stage's test this does not tell the delays apart; it shows that the
+    contouring loop holds its lockstep result when the wall clock paces it. Precondition on the
+    machine as there (retried, then a skip with what was measured)."""
+    common = ("--period", str(XY_REALTIME_PERIOD_S))
+    for _attempt in range(XY_REALTIME_ATTEMPTS):
+        realtime = run_pair(tmp_path / "rt", *common, "--pacing", "realtime", rig="xy_table",
+                            emulator_args=("--pacing", "realtime", *common))
+        held, how = realtime_held(realtime, 0.03, XY_REALTIME_PERIOD_S)
+        if held:
+            break
+    else:
+        pytest.skip(f"machine too loaded to hold 250 Hz realtime in {XY_REALTIME_ATTEMPTS} attempts; last: {how}")
+    delay = realtime.emulator["command_delay_after_sync_s"]["p50"]
+    lockstep = run_pair(tmp_path / "ls", *common, rig="xy_table", emulator_args=(*common, "--command-delay", str(delay)))
+    assert lockstep.returncode == 0, lockstep.stderr
+    rt, ls = realtime.controller["metrics"], lockstep.controller["metrics"]
+    for metric in ("iae_m_s", "max_m"):
+        assert rt[metric] == pytest.approx(ls[metric], rel=0.05), (metric, how)
