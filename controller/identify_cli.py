@@ -36,7 +36,7 @@ from controller.contouring.identification import AxisIdentificationConfig, ident
 from controller.fidelity import fidelity_case
 from controller.identification.config import (
     IdentificationConfig,
-    MultisineExperiment,
+    ExcitationPlan,
     identification_rig,
     load_identification_config,
 )
@@ -49,7 +49,8 @@ PROGRAM = "canrig-identify-controller"
 log = logging.getLogger("canrig.identify")
 
 
-RIGS = ("fine_stage", "xy_table")  # what [identification] rig may name
+RIGS = ("fine_stage", "xy_table")  # what a controller config's `rig` may name
+METHOD = {"multisine": "multisine (Schroeder phases)", "stepped_sine": "stepped sine, one line per dwell"}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -73,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def load(args: argparse.Namespace) -> tuple[str, BusMap, MultisineExperiment]:
+def load(args: argparse.Namespace) -> tuple[str, BusMap, ExcitationPlan]:
     """(rig, its controller config, its identification config); every problem fails here, at start."""
     rig = identification_rig(args.config, RIGS)
     if rig == "xy_table":
@@ -194,13 +195,14 @@ def write_axis_outputs(
 
 
 def common_report(
-    config: BusMap, ident: MultisineExperiment, pacing: Pacing, identified: list[Identified], cbus: ControllerBus
+    config: BusMap, ident: ExcitationPlan, pacing: Pacing, identified: list[Identified], cbus: ControllerBus
 ) -> dict:
     return {
         "pacing": pacing.value,
         "period_s": config.timing.period_s,
         "model_loop_delay_s": config.timing.analysis_loop_delay_s,
-        "method": "multisine (Schroeder phases), Welch csd/coherence per period, G = T_ye T_ue^-1",
+        "excitation": ident.kind,
+        "method": f"{METHOD[ident.kind]}, Welch csd/coherence per segment, G = T_ye T_ue^-1",
         "amplitudes_per_line": ident.amplitudes,
         "periods": {"settle": ident.settle_periods, "analysed": ident.periods, "length_s": ident.multisine_period_s},
         "frames": cbus.codec.stats.as_dict(),

@@ -19,6 +19,7 @@ from controller.identification.estimate import (
     Experiment,
     FrequencyResponse,
     estimate_frequency_response,
+    estimate_over_windows,
     fill_gaps,
 )
 from controller.identification.excitation import Multisine, log_frequency_grid
@@ -60,6 +61,32 @@ def test_multisine_is_periodic_and_its_peak_is_what_it_reports():
     assert m.peak(T) < m.freqs_hz.size  # Schroeder phases: well below the in-phase worst case
 
 
+def stepped(ident, **changes):
+    return replace(ident, kind="stepped_sine", **changes)
+
+
+def test_stepped_sine_dwells_on_each_line_and_its_windows_are_the_analysed_segments(ident):
+    plan = stepped(ident, freqs_hz=np.array([1.0, 10.0, 100.0]))
+    sine = plan.excitation("f_x")
+    dwell = round(plan.dwell_s / T)
+    assert plan.experiment_s == pytest.approx(3 * plan.dwell_s) and sine.peak(T) == pytest.approx(1.0)
+    t = np.arange(3 * dwell) * T
+    u = np.array([sine(tk) for tk in t])
+    windows = plan.windows(T)
+    assert [w[0].tolist() for w in windows] == [[1.0], [10.0], [100.0]]
+    for k, (freqs, window) in enumerate(windows):
+        assert window == slice(k * dwell + plan.settle_periods * N, (k + 1) * dwell)
+        spectrum = np.abs(np.fft.rfft(u[window][:N]))  # one segment: the line on its bin, nothing else
+        assert spectrum.argmax() == round(freqs[0]) and np.sort(spectrum)[-2] < 1e-6 * spectrum.max()
+    assert "line 2/3 (10 Hz), settling" in plan.phase_at(plan.dwell_s + 0.5)
+
+
+def test_the_multisine_has_one_window_of_every_line(ident):
+    ((freqs, window),) = ident.windows(T)
+    assert np.array_equal(freqs, ident.freqs_hz)
+    assert window == slice(ident.settle_periods * N, (ident.settle_periods + ident.periods) * N)
+
+
 # ---- estimation on a simulated sampled plant ---------------------------------------------
 
 
@@ -98,6 +125,28 @@ def test_open_loop_estimate_equals_the_sampled_model(controller_config, L_fx):
     fr = estimate_frequency_response(experiments_from(controller_config.model, L_fx, freqs), freqs, T, N)
     expected = sampled_response(controller_config.model, L_fx, T, T, freqs)
     assert np.max(np.abs(fr.G / expected - 1)) < 2e-3  # only the settle transient's remainder
+    assert np.all(fr.coherence > 0.999)
+
+
+def test_stepped_sine_estimate_equals_the_sampled_model(controller_config, ident):
+    p, L_fx = controller_config.model, 0.051
+    plan = stepped(ident, freqs_hz=np.array([1.0, 10.0, 100.0]), periods=2)
+    n_samples = round(plan.experiment_s / T)
+    runs = []
+    for j, name in enumerate(INPUTS):
+        sine = plan.excitation(name)
+        runs.append(simulate(p, L_fx, lambda t: np.eye(2)[j] * sine(t), n_samples=n_samples))
+
+    def experiments(window):
+        return [(Experiment(name, e[window, j], {n: u[window, i] for i, n in enumerate(INPUTS)},
+                            {n: y[window, i] for i, n in enumerate(OUTPUTS)}), 0)
+                for j, (name, (y, u, e)) in enumerate(zip(INPUTS, runs))]
+
+    fr, missing = estimate_over_windows(experiments, plan.windows(T), T, N)
+    assert missing == 0
+    assert fr.freqs_hz.tolist() == [1.0, 10.0, 100.0]
+    expected = sampled_response(p, L_fx, T, T, fr.freqs_hz)
+    assert np.max(np.abs(fr.G / expected - 1)) < 2e-3  # the transient from the previous line decays in the settle segment
     assert np.all(fr.coherence > 0.999)
 
 
@@ -211,6 +260,9 @@ def write_config(tmp_path: Path, body: str) -> Path:
         ("[identification]\nL_fx = []\n", "identification.L_fx: expected a non-empty list"),
         ("[identification]\nclosed_loop = 1\n", "identification.closed_loop: expected bool"),
         ("[identification.amplitude]\ntau_y = -0.1\n", "identification.amplitude.tau_y: must be positive"),
+        ('[identification]\nexcitation = "chirp"\n', "identification.excitation: must be one of multisine, stepped_sine"),
+        ('[identification]\nexcitation = "stepped_sine"\n[identification.amplitude]\ntau_y = 2.5\n',
+         "identification.amplitude.tau_y: stepped sine peak 2.5"),
     ],
 )
 def test_bad_config_fails_with_one_line_naming_the_key(tmp_path, body, message):

@@ -89,6 +89,25 @@ def test_closed_loop_identification_through_the_bus_meets_the_tolerance(tmp_path
     assert set(report["fidelity"]["0.051"]["pairs"]) == set(PAIRS)
 
 
+def test_stepped_sine_identification_through_the_bus_meets_the_tolerance(tmp_path):
+    """The stepped sine on 1, 10 and 100 Hz (L_fx = 0.051): each pair within 1 dB and 5 deg there."""
+    config = tmp_path / "stepped.toml"
+    config.write_text(f'extends = "{IDENTIFY_TOML}"\n[identification]\nexcitation = "stepped_sine"\n'
+                      "f_min_hz = 1.0\nf_max_hz = 100.0\nlines_per_decade = 1\n")
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "launcher.identify", "--config", str(config), "--L-fx", "0.051",
+               "--periods", "2", "--out", str(out), "--no-plots", "--check", "--json"]
+    done = subprocess.run(command, capture_output=True, text=True, env=env(), cwd=ROOT, timeout=300)
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert report["passed"] and report["excitation"] == "stepped_sine"
+    assert set(report["fidelity"]["0.051"]["pairs"]) == set(PAIRS)
+    table = json.loads((out / "identification.json").read_text())["runs"][0]["frequency_response"]
+    assert table["freqs_hz"] == list(CHECKED_HZ)
+    for pair in PAIRS:
+        assert np.all(np.array(table["pairs"][pair]["coherence"]) > 0.99), pair
+
+
 REALTIME_TOML = ROOT / "rigs" / "fine_stage" / "identify_250hz.toml"
 REALTIME_PERIOD_S = 0.004
 REALTIME_ATTEMPTS = 2

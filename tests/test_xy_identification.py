@@ -84,15 +84,14 @@ def test_increments_recover_the_sliding_axis_where_positions_do_not(xy_config, i
     period = xy_config.timing.period_s
     segment = round(ident.multisine_period_s / period)
     traces = {drive: simulated_trace(xy_config, ident, drive, count_m) for drive in INPUTS}
-    experiments = [experiment_from_trace(traces[drive], drive, ident, period)[0] for drive in INPUTS]
-    increments = estimate_frequency_response(experiments, ident.freqs_hz, period, segment)
+    ((freqs, window),) = ident.windows(period)
+    experiments = [experiment_from_trace(traces[drive], drive, window)[0] for drive in INPUTS]
+    increments = estimate_frequency_response(experiments, freqs, period, segment)
     report = compare(positions_from_increments(increments, period), fidelity_case("xy_table", xy_config, 0.0))
     for pair in report["pairs"].values():
         assert pair["max_abs_db"] < max_db and pair["max_abs_deg"] < max_deg, report
 
     # The same samples taken as positions: the ramp leaks into every line.
-    n = round(ident.multisine_period_s / period)
-    window = slice(ident.settle_periods * n, (ident.settle_periods + ident.periods) * n)
     on_positions = [replace(x, outputs={p: np.asarray(traces[x.excited].measured[p])[window] for p in OUTPUTS})
                     for x in experiments]
     naive = compare(estimate_frequency_response(on_positions, ident.freqs_hz, period, segment),
@@ -136,10 +135,11 @@ def write_config(tmp_path: Path, body: str) -> Path:
 @pytest.mark.parametrize(
     ("body", "message"),
     [
-        ("[identification.bias]\nu_x = 45.0\n", "identification.bias.u_x: 45 minus the multisine's peak"),
-        ("[identification.bias]\nu_y = 240.0\n", "identification.bias.u_y: 240 plus the multisine's peak"),
+        ("[identification.bias]\nu_x = 45.0\n", "identification.bias.u_x: 45 minus the excitation's peak"),
+        ("[identification.bias]\nu_y = 240.0\n", "identification.bias.u_y: 240 plus the excitation's peak"),
         ("[identification.amplitude]\nu_y = 0.0\n", "identification.amplitude.u_y: must be positive"),
         ("[identification]\nperiods = 1\n", "identification.periods: must be at least 2"),
+        ('[identification]\nexcitation = "stepped_sine"\n', "identification.max_travel_m: axis x would slide 571 mm"),
     ],
 )
 def test_bad_config_fails_with_one_line_naming_the_key(tmp_path, body, message):

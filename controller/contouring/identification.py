@@ -2,7 +2,7 @@
 
 Each axis Y/U = K/(s(tau s + 1)) is linear only while the axis slides one way: the friction
 is then a constant force. So one experiment per axis, open loop: the excited axis gets a bias
-command plus the multisine, with the bias minus the multisine's peak above the axis's stiction
+command plus the excitation, with the bias minus the excitation's peak above the axis's stiction
 (checked at start), so that it breaks away at once and never stops; the other axis gets zero
 and sticks. The position then grows without bound (a ramp plus the periodic response), which
 a spectrum of one period would smear over every line; the increment y[k] - y[k-1] is periodic
@@ -24,9 +24,9 @@ from canwire.pacing import Pacing
 from controller.bus_io import ControllerBus
 from controller.contouring.config import AXES, XYControllerConfig, signal_scale
 from controller.fidelity.xy_table import INPUTS, OUTPUTS
-from controller.identification.config import MultisineExperiment, load_multisine_experiment
-from controller.identification.estimate import Experiment, FrequencyResponse, estimate_frequency_response, fill_gaps
-from controller.identification.excitation import Multisine
+from controller.identification.config import ExcitationPlan, load_excitation_plan
+from controller.identification.estimate import Experiment, FrequencyResponse, estimate_over_windows, fill_gaps
+from controller.identification.excitation import Multisine, SteppedSine
 from controller.identification.run import Identified, IdentificationFailed, progress_logger
 from controller.loop import ControlLoop, Outcome, Trace
 
@@ -36,8 +36,9 @@ EXCITE = {drive: f"excite_{drive}" for drive in INPUTS}
 
 
 @dataclass(frozen=True)
-class AxisIdentificationConfig(MultisineExperiment):
+class AxisIdentificationConfig(ExcitationPlan):
     bias: dict[str, float]  # PWM# per drive role: keeps the excited axis sliding one way
+    max_travel_m: float  # how far an axis may slide in its experiment (the stroke it may use)
     fidelity: str  # the registered model to compare with (controller/fidelity)
 
     def travel_m(self, config: XYControllerConfig) -> dict[str, float]:
@@ -53,8 +54,9 @@ def load_axis_identification_config(
     s = load_toml(path).section("identification")
     bias = s.section("bias")
     config = AxisIdentificationConfig(
-        **load_multisine_experiment(s, controller.timing.period_s, INPUTS, overrides),
+        **load_excitation_plan(s, controller.timing.period_s, INPUTS, overrides),
         bias={drive: bias.positive(drive) for drive in INPUTS},
+        max_travel_m=s.positive("max_travel_m"),
         fidelity=s.get("fidelity", str),
     )
     _check_sliding(s, config, controller)
@@ -62,16 +64,21 @@ def load_axis_identification_config(
 
 
 def _check_sliding(s: Section, config: AxisIdentificationConfig, controller: XYControllerConfig) -> None:
-    """The command must stay above the stiction (the axis slides throughout) and within the drive's limit."""
+    """The command must stay above the stiction (the axis slides throughout) and within the
+    drive's limit, and the slide within the stroke the experiment may use."""
     for axis, (_, drive) in AXES.items():
         peak = config.excitation(drive).peak(controller.timing.period_s)
         bias, stiction = config.bias[drive], controller.axes[axis].friction.stiction_positive
         if bias - peak <= stiction:
-            raise s.error(f"bias.{drive}", f"{bias:g} minus the multisine's peak {peak:.4g} must exceed the "
+            raise s.error(f"bias.{drive}", f"{bias:g} minus the excitation's peak {peak:.4g} must exceed the "
                                            f"stiction {stiction:g} PWM#, or the axis stops and the model does not hold")
         if bias + peak > controller.command_limit:
-            raise s.error(f"bias.{drive}", f"{bias:g} plus the multisine's peak {peak:.4g} exceeds the "
+            raise s.error(f"bias.{drive}", f"{bias:g} plus the excitation's peak {peak:.4g} exceeds the "
                                            f"command limit {controller.command_limit:g} PWM#")
+    for axis, metres in config.travel_m(controller).items():
+        if metres > config.max_travel_m:
+            raise s.error("max_travel_m", f"axis {axis} would slide {metres * 1e3:.0f} mm in its "
+                                          f"{config.experiment_s:g} s experiment, over {config.max_travel_m * 1e3:g} mm")
 
 
 class SlidingExcitationLaw:
@@ -91,9 +98,9 @@ class SlidingExcitationLaw:
         return {drive: (command if drive == self.excited_drive else 0.0) for drive in INPUTS}
 
 
-def excitation_reference(excited_drive: str, multisine: Multisine) -> Callable[[float], dict[str, float]]:
+def excitation_reference(excited_drive: str, excitation: Multisine | SteppedSine) -> Callable[[float], dict[str, float]]:
     def reference(t: float) -> dict[str, float]:
-        return {EXCITE[drive]: (multisine(t) if drive == excited_drive else 0.0) for drive in INPUTS}
+        return {EXCITE[drive]: (excitation(t) if drive == excited_drive else 0.0) for drive in INPUTS}
 
     return reference
 
@@ -107,7 +114,7 @@ def identify_axes(
 ) -> Identified:
     period = config.timing.period_s
     run_config = replace(config, scenario=replace(config.scenario, duration_s=ident.experiment_s))
-    experiments, runs, gaps = [], [], 0
+    runs = []
     for axis, (_, drive) in AXES.items():
         command = config.drives[drive]
         law = SlidingExcitationLaw(drive, ident.bias[drive], signal_scale(config, command.command_message, command.setpoint_signal))
@@ -116,31 +123,27 @@ def identify_axes(
         run = loop.run()
         if run.outcome is not Outcome.COMPLETED:
             raise IdentificationFailed(run.outcome, run.reason)
-        experiment, missing = experiment_from_trace(run.trace, drive, ident, period)
-        experiments.append(experiment)
         runs.append(run)
-        gaps += missing
-    segment = round(ident.multisine_period_s / period)
-    increments = estimate_frequency_response(experiments, ident.freqs_hz, period, segment)
+    increments, gaps = estimate_over_windows(
+        lambda window: [experiment_from_trace(run.trace, drive, window) for run, drive in zip(runs, INPUTS)],
+        ident.windows(period), period, round(ident.multisine_period_s / period),
+    )
     return Identified(0.0, positions_from_increments(increments, period), runs, gaps)
 
 
-def experiment_from_trace(
-    trace: Trace, excited_drive: str, ident: AxisIdentificationConfig, period_s: float
-) -> tuple[Experiment, int]:
-    """The analysed periods: excitation, commands sent, and the position increments (one
-    sample before the window is kept, so the first increment is inside it)."""
-    n = round(ident.multisine_period_s / period_s)
-    start, stop = ident.settle_periods * n, (ident.settle_periods + ident.periods) * n
-    inputs = {drive: np.asarray(trace.commands[drive], dtype=float)[start:stop] for drive in INPUTS}
+def experiment_from_trace(trace: Trace, excited_drive: str, window: slice) -> tuple[Experiment, int]:
+    """One analysed window: excitation, commands sent, and the position increments (the sample
+    before the window is kept, so that the first increment is inside it)."""
+    inputs = {drive: np.asarray(trace.commands[drive], dtype=float)[window] for drive in INPUTS}
     outputs, missing = {}, 0
     for position in OUTPUTS:
-        filled, gaps = fill_gaps(np.asarray(trace.measured[position], dtype=float)[start - 1:stop])
+        filled, gaps = fill_gaps(np.asarray(trace.measured[position], dtype=float)[window.start - 1:window.stop])
         outputs[position] = np.diff(filled)
         missing += gaps
-    excitation = np.asarray(trace.references[EXCITE[excited_drive]], dtype=float)[start:stop]
-    if excitation.size != ident.periods * n:
-        raise IdentificationFailed(Outcome.COMPLETED, f"trace holds {excitation.size} samples, expected {ident.periods * n}")
+    excitation = np.asarray(trace.references[EXCITE[excited_drive]], dtype=float)[window]
+    if excitation.size != window.stop - window.start:
+        raise IdentificationFailed(Outcome.COMPLETED, f"trace holds {excitation.size} samples of the window, "
+                                                      f"expected {window.stop - window.start}")
     return Experiment(excited_drive, excitation, inputs, outputs), missing
 
 

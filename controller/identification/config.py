@@ -10,32 +10,66 @@ import numpy as np
 
 from canwire.config import ConfigError, Section, load_toml
 from controller.config import ControllerConfig
-from controller.identification.excitation import Multisine, log_frequency_grid
+from controller.identification.excitation import Multisine, SteppedSine, log_frequency_grid
 
 INPUTS = ("f_x", "tau_y")  # the plant inputs of G(s): total x force, pitch torque
 OUTPUTS = ("x_m", "theta_y")
 
 
+EXCITATIONS = ("multisine", "stepped_sine")
+
+
 @dataclass(frozen=True)
-class MultisineExperiment:
-    """What every rig's identification shares: the multisine, its lines and how long to run it."""
+class ExcitationPlan:
+    """What every rig's identification shares: the excitation, its lines, how long it runs and
+    which samples are analysed. The segment is one multisine period; a stepped sine dwells
+    settle + analysed segments on each line in turn."""
 
-    multisine_period_s: float
-    settle_periods: int  # discarded: the transient from rest
-    periods: int  # analysed, averaged by Welch (>= 2 for a coherence)
+    kind: str  # one of EXCITATIONS
+    multisine_period_s: float  # the segment
+    settle_periods: int  # discarded segments: the transient from rest (stepped: from the last line)
+    periods: int  # analysed segments, averaged by Welch (>= 2 for a coherence)
     freqs_hz: np.ndarray
-    amplitudes: dict[str, float]  # per multisine line, per plant input
+    amplitudes: dict[str, float]  # per line, per plant input
 
-    def excitation(self, input_: str) -> Multisine:
+    @property
+    def dwell_s(self) -> float:
+        """One run of settle + analysed segments: the whole multisine, one line of the stepped sine."""
+        return (self.settle_periods + self.periods) * self.multisine_period_s
+
+    def excitation(self, input_: str) -> Multisine | SteppedSine:
+        if self.kind == "stepped_sine":
+            return SteppedSine(self.freqs_hz, self.amplitudes[input_], self.dwell_s)
         return Multisine(self.freqs_hz, self.amplitudes[input_], self.multisine_period_s)
 
     @property
     def experiment_s(self) -> float:
-        return (self.settle_periods + self.periods) * self.multisine_period_s
+        return self.dwell_s * (self.freqs_hz.size if self.kind == "stepped_sine" else 1)
+
+    def windows(self, sample_period_s: float) -> list[tuple[np.ndarray, slice]]:
+        """The analysed samples of an experiment's trace, with the lines they hold."""
+        segment = round(self.multisine_period_s / sample_period_s)
+        dwell = (self.settle_periods + self.periods) * segment
+
+        def analysed(start: int) -> slice:
+            return slice(start + self.settle_periods * segment, start + dwell)
+
+        if self.kind == "stepped_sine":
+            return [(self.freqs_hz[k:k + 1], analysed(k * dwell)) for k in range(self.freqs_hz.size)]
+        return [(self.freqs_hz, analysed(0))]
+
+    def phase_at(self, t: float) -> str:
+        """Where an experiment is at time t, for progress lines."""
+        segment = int(round(t / self.multisine_period_s)) % (self.settle_periods + self.periods)
+        phase = "settling" if segment < self.settle_periods else "measuring"
+        if self.kind == "stepped_sine":
+            k = min(int(t // self.dwell_s), self.freqs_hz.size - 1)
+            return f"line {k + 1}/{self.freqs_hz.size} ({self.freqs_hz[k]:g} Hz), {phase}"
+        return phase
 
 
 @dataclass(frozen=True)
-class IdentificationConfig(MultisineExperiment):
+class IdentificationConfig(ExcitationPlan):
     """The fine stage's: its operating points L_fx, open or closed loop."""
 
     closed_loop: bool  # excite around the stabilising PIDs (indirect method) or open loop
@@ -48,10 +82,8 @@ def identification_rig(path: str | Path, kinds: tuple[str, ...]) -> str:
     return load_toml(path).choice("rig", kinds, kinds[0])
 
 
-def load_multisine_experiment(
-    s: Section, period_s: float, inputs: tuple[str, ...], overrides: dict
-) -> dict:
-    """The MultisineExperiment fields of an [identification] table; overrides: periods, settle_periods."""
+def load_excitation_plan(s: Section, period_s: float, inputs: tuple[str, ...], overrides: dict) -> dict:
+    """The ExcitationPlan fields of an [identification] table; overrides: periods, settle_periods."""
     multisine_period = s.positive("multisine_period_s")
     if abs(multisine_period / period_s - round(multisine_period / period_s)) > 1e-9:
         raise s.error("multisine_period_s", f"must be a whole number of loop periods ({period_s} s), got {multisine_period}")
@@ -59,6 +91,7 @@ def load_multisine_experiment(
     if f_max >= 0.5 / period_s:
         raise s.error("f_max_hz", f"must be below the Nyquist frequency {0.5 / period_s} Hz, got {f_max}")
     fields = dict(
+        kind=s.choice("excitation", EXCITATIONS, EXCITATIONS[0]),
         multisine_period_s=multisine_period,
         settle_periods=_override(overrides, "settle_periods", lambda: s.positive("settle_periods", int)),
         periods=_override(overrides, "periods", lambda: s.positive("periods", int)),
@@ -76,7 +109,7 @@ def load_identification_config(path: str | Path, controller: ControllerConfig, *
     """Read [identification]; overrides (periods, settle_periods, L_fx, closed_loop) replace keys."""
     s = load_toml(path).section("identification")
     config = IdentificationConfig(
-        **load_multisine_experiment(s, controller.timing.period_s, INPUTS, overrides),
+        **load_excitation_plan(s, controller.timing.period_s, INPUTS, overrides),
         closed_loop=_override(overrides, "closed_loop", lambda: s.get("closed_loop", bool)),
         L_fx=tuple(_override(overrides, "L_fx", lambda: _float_list(s, "L_fx"))),
         fidelity=s.get("fidelity", str),
@@ -106,5 +139,5 @@ def _check_limits(s: Section, config: IdentificationConfig, controller: Controll
         if peak > limits[name]:
             raise s.error(
                 f"amplitude.{name}",
-                f"multisine peak {peak:.4g} over {config.freqs_hz.size} lines exceeds the command limit {limits[name]}",
+                f"{config.kind.replace('_', ' ')} peak {peak:.4g} over {config.freqs_hz.size} lines exceeds the command limit {limits[name]}",
             )

@@ -16,6 +16,7 @@ measures (1 for a noise-free periodic response, lower with noise or a drifting t
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 from scipy import signal
@@ -94,3 +95,25 @@ def fill_gaps(values: np.ndarray) -> tuple[np.ndarray, int]:
     filled = values.copy()
     filled[missing] = np.interp(idx[missing], idx[~missing], values[~missing])
     return filled, int(missing.sum())
+
+
+def estimate_over_windows(
+    experiments_at: Callable[[slice], list[tuple[Experiment, int]]],
+    windows: list[tuple[np.ndarray, slice]],
+    sample_period_s: float,
+    segment_samples: int,
+) -> tuple[FrequencyResponse, int]:
+    """G from each analysed window's experiments (one window: a multisine; one per line: a
+    stepped sine), the windows' lines side by side; and the missing samples the experiments
+    interpolated (`experiments_at` gives each experiment with its count)."""
+    parts, missing = [], 0
+    for freqs, window in windows:
+        experiments = experiments_at(window)
+        missing += sum(gaps for _, gaps in experiments)
+        parts.append(estimate_frequency_response([x for x, _ in experiments], freqs, sample_period_s, segment_samples))
+    first = parts[0]
+    response = FrequencyResponse(
+        np.concatenate([p.freqs_hz for p in parts]), first.inputs, first.outputs,
+        np.concatenate([p.G for p in parts]), np.concatenate([p.coherence for p in parts]),
+    )
+    return response, missing

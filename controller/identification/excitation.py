@@ -1,10 +1,16 @@
-"""Periodic multisine excitation: one period holds every line of the frequency grid.
+"""Excitations on a frequency grid: a periodic multisine, or a stepped sine.
 
-Why a multisine rather than stepped sines: with an integer number of periods in the
-analysis window every excited line falls exactly on a DFT bin, so there is no leakage and
-no window to choose, and all lines are measured at once (a stepped sine needs a settling
-transient per frequency). Schroeder's phases keep the crest factor low, so the peak
-command stays within the drive limits for a given amplitude per line.
+The multisine (the default): one period holds every line of the grid. With an integer number
+of periods in the analysis window every line falls exactly on a DFT bin, so there is no
+leakage and no window to choose, and all lines are measured at once. Schroeder's phases keep
+the crest factor low, so the peak command stays within the drive limits for a given amplitude
+per line.
+
+The stepped sine: one line at a time, each for its own settling and analysed segments of the
+same length as the multisine's period (so each line is on a bin of its segments too). It takes
+as many times longer as there are lines, but all of the command's range goes to one line (the
+peak is the amplitude) and a nonlinear plant answers each frequency separately, which is what a
+describing function, or a paper's sine-by-sine measurement, is.
 """
 
 from __future__ import annotations
@@ -52,3 +58,25 @@ class Multisine:
         t = np.arange(round(self.period_s / sample_period_s)) * sample_period_s
         u = self.amplitude * np.sin(2.0 * math.pi * np.outer(t, self.freqs_hz) + self.phases).sum(axis=1)
         return float(np.max(np.abs(u)))
+
+
+@dataclass(frozen=True)
+class SteppedSine:
+    """u(t) = amplitude sin(2 pi f_k (t - t_k)) during line k's dwell [t_k, t_k + dwell_s)."""
+
+    freqs_hz: np.ndarray
+    amplitude: float
+    dwell_s: float  # per line: its settling and analysed segments
+
+    def line_at(self, t: float) -> int:
+        return min(int(t // self.dwell_s), self.freqs_hz.size - 1)
+
+    def __call__(self, t: float) -> float:
+        k = self.line_at(t)
+        return float(self.amplitude * math.sin(2.0 * math.pi * self.freqs_hz[k] * (t - k * self.dwell_s)))
+
+    def peak(self, sample_period_s: float) -> float:
+        """The largest |u| at the loop's sampling instants."""
+        t = np.arange(round(self.freqs_hz.size * self.dwell_s / sample_period_s)) * sample_period_s
+        k = np.minimum(t // self.dwell_s, self.freqs_hz.size - 1).astype(int)
+        return float(np.max(np.abs(self.amplitude * np.sin(2.0 * math.pi * self.freqs_hz[k] * (t - k * self.dwell_s)))))

@@ -11,7 +11,7 @@ from __future__ import annotations
 from typing import Callable
 
 from controller.identification.config import INPUTS
-from controller.identification.excitation import Multisine
+from controller.identification.excitation import Multisine, SteppedSine
 from controller.law import FineStageLaw
 from controller.laws.decoupling import Decoupler
 
@@ -33,12 +33,12 @@ class IdentificationLaw:
         return {"f_x1": f_x1, "f_x2": f_x2, "tau_y": tau_cmd}
 
 
-def excitation_reference(excited: str, multisine: Multisine) -> Callable[[float], dict[str, float]]:
-    """Zero references for the stabiliser; the multisine on one input, zero on the others."""
+def excitation_reference(excited: str, excitation: Multisine | SteppedSine) -> Callable[[float], dict[str, float]]:
+    """Zero references for the stabiliser; the excitation on one input, zero on the others."""
 
     def reference(t: float) -> dict[str, float]:
         refs = {"x_m": 0.0, "theta_y": 0.0}
-        refs.update({EXCITE[name]: (multisine(t) if name == excited else 0.0) for name in INPUTS})
+        refs.update({EXCITE[name]: (excitation(t) if name == excited else 0.0) for name in INPUTS})
         return refs
 
     return reference

@@ -16,8 +16,8 @@ import numpy as np
 from canwire.pacing import Pacing
 from controller.bus_io import ControllerBus
 from controller.config import ControllerConfig
-from controller.identification.config import INPUTS, OUTPUTS, IdentificationConfig, MultisineExperiment
-from controller.identification.estimate import Experiment, FrequencyResponse, estimate_frequency_response, fill_gaps
+from controller.identification.config import INPUTS, OUTPUTS, ExcitationPlan, IdentificationConfig
+from controller.identification.estimate import Experiment, FrequencyResponse, estimate_over_windows, fill_gaps
 from controller.identification.law import EXCITE, IdentificationLaw, excitation_reference
 from controller.law import FineStageLaw, build_decoupler, design_gains
 from controller.laws.decoupling import Decoupler
@@ -70,7 +70,7 @@ def identify(
 ) -> Identified:
     cfg = config_at(config, ident, L_fx)
     decoupler = build_decoupler(cfg)
-    experiments, runs, gaps = [], [], 0
+    runs = []
     for excited in INPUTS:
         law = IdentificationLaw(decoupler, stabiliser(cfg, decoupler) if ident.closed_loop else None)
         loop = ControlLoop(
@@ -80,21 +80,17 @@ def identify(
         run = loop.run()
         if run.outcome is not Outcome.COMPLETED:
             raise IdentificationFailed(run.outcome, run.reason)
-        experiment, missing = experiment_from_trace(run.trace, excited, decoupler, ident, cfg.timing.period_s)
-        experiments.append(experiment)
         runs.append(run)
-        gaps += missing
-    segment = round(ident.multisine_period_s / cfg.timing.period_s)
-    response = estimate_frequency_response(experiments, ident.freqs_hz, cfg.timing.period_s, segment)
+    period = cfg.timing.period_s
+    response, gaps = estimate_over_windows(
+        lambda window: [experiment_from_trace(run.trace, excited, decoupler, window) for run, excited in zip(runs, INPUTS)],
+        ident.windows(period), period, round(ident.multisine_period_s / period),
+    )
     return Identified(L_fx, response, runs, gaps)
 
 
-def experiment_from_trace(
-    trace: Trace, excited: str, decoupler: Decoupler, ident: IdentificationConfig, period_s: float
-) -> tuple[Experiment, int]:
-    """The analysed periods of a run: excitation, plant inputs (from the setpoints sent), outputs."""
-    n = round(ident.multisine_period_s / period_s)
-    window = slice(ident.settle_periods * n, (ident.settle_periods + ident.periods) * n)
+def experiment_from_trace(trace: Trace, excited: str, decoupler: Decoupler, window: slice) -> tuple[Experiment, int]:
+    """One analysed window of a run: excitation, plant inputs (from the setpoints sent), outputs."""
     c = {role: np.asarray(v, dtype=float)[window] for role, v in trace.commands.items()}
     f_x, tau_y = decoupler.efforts(c["f_x1"], c["f_x2"], c["tau_y"])  # what the drives were told
     outputs, missing = {}, 0
@@ -102,22 +98,21 @@ def experiment_from_trace(
         outputs[name], gaps = fill_gaps(np.asarray(trace.measured[name], dtype=float)[window])
         missing += gaps
     excitation = np.asarray(trace.references[EXCITE[excited]], dtype=float)[window]
-    if excitation.size != ident.periods * n:
-        raise IdentificationFailed(Outcome.COMPLETED, f"trace holds {excitation.size} samples, expected {ident.periods * n}")
+    if excitation.size != window.stop - window.start:
+        raise IdentificationFailed(Outcome.COMPLETED, f"trace holds {excitation.size} samples of the window, "
+                                                      f"expected {window.stop - window.start}")
     return Experiment(excited, excitation, {"f_x": f_x, "tau_y": tau_y}, outputs), missing
 
 
-def progress_logger(ident: MultisineExperiment, label: str) -> Callable[[float, float], None]:
-    """One log line per multisine period: long sweeps show where they are."""
-    period = ident.multisine_period_s
+def progress_logger(ident: ExcitationPlan, label: str) -> Callable[[float, float], None]:
+    """One log line per segment (a multisine period): long sweeps show where they are."""
+    segment = ident.multisine_period_s
+    total = round(ident.experiment_s / segment)
     state = {"next": 0.0}
 
     def progress(t: float, duration: float) -> None:
         if t + 1e-9 >= state["next"]:
-            done = int(round(t / period))
-            total = ident.settle_periods + ident.periods
-            phase = "settling" if done < ident.settle_periods else "measuring"
-            log.info("%s: period %d/%d (%s)", label, done + 1, total, phase)
-            state["next"] += period
+            log.info("%s: segment %d/%d, %s", label, int(round(t / segment)) + 1, total, ident.phase_at(t))
+            state["next"] += segment
 
     return progress
