@@ -111,6 +111,7 @@ def test_stepped_sine_identification_through_the_bus_meets_the_tolerance(tmp_pat
 REALTIME_TOML = ROOT / "rigs" / "fine_stage" / "identify_250hz.toml"
 REALTIME_PERIOD_S = 0.004
 REALTIME_ATTEMPTS = 2
+REALTIME_PERIODS = 6  # analysed: the config's (see identify_250hz.toml), named here for the cycle count
 REALTIME_MAX_INCOMPLETE = 0.02  # more than this and the machine did not hold 250 Hz: skip, saying so
 REALTIME_CHECKED_MAX_HZ = 10.0  # where a +-1 ms jitter of the realtime loop delay costs < 4 deg
 
@@ -142,13 +143,13 @@ def test_realtime_identification_at_250_hz_agrees_with_the_model_at_low_frequenc
 def _realtime_identification(out) -> tuple[bool, str]:
     """One realtime canrig-identify run: did the machine hold it, and what it measured."""
     command = [sys.executable, "-m", "launcher.identify", "--config", str(REALTIME_TOML), "--period", str(REALTIME_PERIOD_S),
-               "--pacing", "realtime", "--out", str(out), "--settle-periods", "1", "--periods", "2",
+               "--pacing", "realtime", "--out", str(out), "--settle-periods", "1", "--periods", str(REALTIME_PERIODS),
                "--no-plots", "--json"]
     done = subprocess.run(command, capture_output=True, text=True, env=env(), cwd=ROOT, timeout=300)
     assert done.returncode in (0, 1), done.stderr  # 1: the 1-100 Hz check failed, which realtime may
     report = json.loads(done.stdout)
     assert report["pacing"] == "realtime" and report["period_s"] == REALTIME_PERIOD_S
-    cycles = 2 * 3 * 250  # two experiments of three multisine periods of 250 cycles
+    cycles = 2 * (1 + REALTIME_PERIODS) * 250  # two experiments, 250 cycles per multisine period
     incomplete = report["incomplete_feedback_cycles"] / cycles
     delay = json.loads((out / "emulator.json").read_text())["command_delay_after_sync_s"]
     how = (f"{incomplete:.1%} of cycles without complete feedback, SYNC-to-command delay "
