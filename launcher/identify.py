@@ -11,24 +11,10 @@ from __future__ import annotations
 import argparse
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 from canwire.bus import fresh_udp_bus
-from launcher.step import EMULATOR_STOP_TIMEOUT_S, RIG_DIR, _env
-
-READY_TIMEOUT_S = 120.0  # a slow machine is slow to import numpy, scipy and cantools
-EMULATOR_READY = "emulating"  # the emulator's log line once its bus is open
-
-
-def wait_until_ready(log_path: Path, emulator: subprocess.Popen) -> None:
-    """The controller starts once the emulator listens, so that no SYNC goes unheard."""
-    deadline = time.monotonic() + READY_TIMEOUT_S
-    while time.monotonic() < deadline and emulator.poll() is None:
-        if EMULATOR_READY in log_path.read_text():
-            return
-        time.sleep(0.05)
-    raise SystemExit(f"canrig-identify: the emulator did not start (status {emulator.poll()}); see {log_path}")
+from launcher.step import EMULATOR_STOP_TIMEOUT_S, RIG_DIR, _env, wait_until_ready
 
 
 def build_parser() -> argparse.ArgumentParser:

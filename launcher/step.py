@@ -14,6 +14,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from canwire.bus import fresh_udp_bus
@@ -21,6 +22,8 @@ from canwire.bus import fresh_udp_bus
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "fine_stage"
 PAPER_L_FX = (0.0, 0.033, 0.051)  # CoR-driven, between, CoG-driven (paper 000, section 5)
 EMULATOR_STOP_TIMEOUT_S = 10.0
+READY_TIMEOUT_S = 120.0  # a slow machine is slow to import numpy, scipy and cantools
+EMULATOR_READY = "emulating"  # the emulator's log line once its bus is open
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -47,12 +50,23 @@ def bus_arguments(interface: str, channel: str | None) -> list[str]:
     return bus
 
 
+def wait_until_ready(log_path: Path, emulator: subprocess.Popen) -> None:
+    """The controller starts once the emulator listens, so that no SYNC goes unheard."""
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while time.monotonic() < deadline and emulator.poll() is None:
+        if EMULATOR_READY in log_path.read_text():
+            return
+        time.sleep(0.05)
+    raise SystemExit(f"{Path(sys.argv[0]).name}: the emulator did not start (status {emulator.poll()}); see {log_path}")
+
+
 def run_pair(emulator_cmd: list[str], controller_cmd: list[str], out: Path, tag: str) -> subprocess.CompletedProcess:
-    """The emulator in the background, the controller to its end (stdout captured), then the
-    emulator stopped with SIGTERM; both logs in `out`."""
+    """The emulator in the background, the controller once it listens, to its end (stdout
+    captured), then the emulator stopped with SIGTERM; both logs in `out`."""
     with open(out / f"emulator_{tag}.log", "w") as emulator_log, open(out / f"controller_{tag}.log", "w") as controller_log:
         emulator = subprocess.Popen(emulator_cmd, stderr=emulator_log, env=_env())
         try:
+            wait_until_ready(out / f"emulator_{tag}.log", emulator)
             return subprocess.run(controller_cmd, stdout=subprocess.PIPE, stderr=controller_log, text=True, env=_env())
         finally:
             emulator.send_signal(signal.SIGTERM)

@@ -13,6 +13,7 @@ import time
 
 import can
 import cantools
+import numpy as np
 import pytest
 
 from canwire.codec import BusCodec, load_dbc
@@ -281,6 +282,14 @@ def _daemon(name: str) -> list[str]:
 
 REALTIME_ATTEMPTS = 3
 MAX_INCOMPLETE_FRACTION = 0.03  # beyond this the realtime run is no longer the plant under the law
+STEP_AT_S = 0.1
+TRANSIENT_S = 0.1  # the rise and overshoot of x (it settles within 2 % in about 60 ms)
+
+
+def cycles_missed_in(trace: dict[str, np.ndarray], start_s: float, length_s: float) -> int:
+    """Cycles without complete feedback (the law held its last command) within a time window."""
+    window = (trace["t"] >= start_s - 1e-9) & (trace["t"] < start_s + length_s)
+    return int((trace["fresh"][window] == 0).sum())
 
 
 def test_realtime_and_lockstep_agree_when_their_delays_agree(tmp_path):
@@ -292,22 +301,28 @@ def test_realtime_and_lockstep_agree_when_their_delays_agree(tmp_path):
     late (0.1 s), after the first cycles in which a cold process may answer late.
 
     The precondition on the machine (retried, then a skip that says what it measured): few
-    incomplete cycles, and 99 % of the commands within the period of their SYNC. Without the
-    second, one CI run drifted to 3.1 % in x (its delays were not reported); a command that
-    lands in the next period is one that no single lockstep delay stands for.
+    incomplete cycles, 99 % of the commands within the period of their SYNC (a command in the
+    next period is one that no single lockstep delay stands for), and no incomplete cycle in the
+    step's transient. One CI run drifted to 3.1 % in x (its delays were not reported); a run here
+    to 2.35 % with its delays within the period and only 2 incomplete cycles, one of them the
+    step's own: the law then held its command, the whole rise came a period late, and no
+    lockstep run, which never misses a cycle, can be that experiment.
 
     And the delay is what makes them agree: lockstep with the delay one period longer is at
     least three times further from the realtime run (measured here: 15-30 times).
     """
     config = tmp_path / "controller.toml"
     config.write_text(f'extends = "{ROOT / "rigs" / "fine_stage" / "controller.toml"}"\n'
-                      "[scenario]\nstep_at_s = 0.1\nduration_s = 1.0\n")
+                      f"[scenario]\nstep_at_s = {STEP_AT_S}\nduration_s = 1.0\n")
     common = ("--period", str(REALTIME_PERIOD_S), "--L-fx", "0.0")
     for _attempt in range(REALTIME_ATTEMPTS):  # a precondition on the machine, retried; never the assertions
         realtime = run_pair(tmp_path / "rt", *common, "--pacing", "realtime", "--trace", str(tmp_path / "rt.csv"),
                             emulator_args=("--pacing", "realtime", "--period", str(REALTIME_PERIOD_S)),
                             controller_config=config)
         held, how = realtime_held(realtime, MAX_INCOMPLETE_FRACTION, REALTIME_PERIOD_S)
+        if held:
+            missed = cycles_missed_in(read_trace(tmp_path / "rt.csv"), STEP_AT_S, TRANSIENT_S)
+            held, how = missed == 0, f"{how}, {missed} cycles without feedback in the step's first {TRANSIENT_S} s"
         if held:
             break
     else:

@@ -60,10 +60,10 @@ class ExcitationPlan:
 
     def phase_at(self, t: float) -> str:
         """Where an experiment is at time t, for progress lines."""
-        segment = int(round(t / self.multisine_period_s)) % (self.settle_periods + self.periods)
+        segment = int(t / self.multisine_period_s + 1e-9) % (self.settle_periods + self.periods)  # t = n T, rounded
         phase = "settling" if segment < self.settle_periods else "measuring"
         if self.kind == "stepped_sine":
-            k = min(int(t // self.dwell_s), self.freqs_hz.size - 1)
+            k = min(int(t / self.dwell_s + 1e-9), self.freqs_hz.size - 1)
             return f"line {k + 1}/{self.freqs_hz.size} ({self.freqs_hz[k]:g} Hz), {phase}"
         return phase
 
