@@ -135,6 +135,12 @@ def read_trace(path: Path) -> dict[str, np.ndarray]:
     return {name: table[name] for name in table.dtype.names}
 
 
+def cycles_missed_in(trace: dict[str, np.ndarray], start_s: float, length_s: float) -> int:
+    """Cycles without complete feedback (the law held its last command) within a time window."""
+    window = (trace["t"] >= start_s - 1e-9) & (trace["t"] < start_s + length_s)
+    return int((trace["fresh"][window] == 0).sum())
+
+
 def rms_difference(a: np.ndarray, b: np.ndarray) -> float:
     both = np.isfinite(a) & np.isfinite(b)
     assert both.sum() > 0.9 * len(a)

@@ -13,7 +13,6 @@ import time
 
 import can
 import cantools
-import numpy as np
 import pytest
 
 from canwire.codec import BusCodec, load_dbc
@@ -24,6 +23,7 @@ from daemons import (
     controller_command,
     env,
     read_json,
+    cycles_missed_in,
     read_trace,
     realtime_held,
     rms_difference,
@@ -284,12 +284,6 @@ REALTIME_ATTEMPTS = 3
 MAX_INCOMPLETE_FRACTION = 0.03  # beyond this the realtime run is no longer the plant under the law
 STEP_AT_S = 0.1
 TRANSIENT_S = 0.1  # the rise and overshoot of x (it settles within 2 % in about 60 ms)
-
-
-def cycles_missed_in(trace: dict[str, np.ndarray], start_s: float, length_s: float) -> int:
-    """Cycles without complete feedback (the law held its last command) within a time window."""
-    window = (trace["t"] >= start_s - 1e-9) & (trace["t"] < start_s + length_s)
-    return int((trace["fresh"][window] == 0).sum())
 
 
 def test_realtime_and_lockstep_agree_when_their_delays_agree(tmp_path):

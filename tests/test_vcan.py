@@ -36,6 +36,7 @@ from daemons import (
     Run,
     SocketCanBus,
     controller_command,
+    cycles_missed_in,
     env,
     read_json,
     read_trace,
@@ -376,6 +377,7 @@ def _with_counter_back(db, can_id: int, data: bytes, steps: int) -> bytes:
 
 
 MAX_INCOMPLETE_FRACTION = 0.05
+TRANSIENT_S = 0.5  # the 50 Hz design's 4 Hz x loop: its rise and overshoot
 
 
 def _realtime_period_s() -> float:
@@ -403,9 +405,18 @@ def realtime(tmp_path_factory) -> CapturedRun:
 
 
 def test_realtime_on_vcan_agrees_with_lockstep_at_the_delay_it_showed(realtime, tmp_path):
-    """The realtime run against lockstep with its median SYNC-to-command delay. Tolerances as
-    in the host suite's test: x within 2 % of the step (RMS), theta_y within 25 % of its peak."""
-    delay = realtime.run.emulator["command_delay_after_sync_s"]["p50"]
+    """The realtime run against lockstep with its median SYNC-to-command delay. Tolerances and
+    preconditions as in the host suite's test: x within 2 % of the step (RMS), theta_y within
+    25 % of its peak; 99 % of the commands within their period, no missed cycle in the step's
+    transient (else a skip with what was measured)."""
+    period = _realtime_period_s()
+    delays = realtime.run.emulator["command_delay_after_sync_s"]
+    step_at = _rig_toml(REALTIME_RIG, "controller")["scenario"]["step_at_s"]
+    missed = cycles_missed_in(read_trace(realtime.trace_path), step_at, TRANSIENT_S)
+    if delays["p99"] >= period or missed:
+        pytest.skip(f"the realtime run's timing is not one lockstep delay: SYNC-to-command p99 "
+                    f"{1e3 * delays['p99']:.1f} ms (period {1e3 * period:g} ms), {missed} missed cycles in the step")
+    delay = delays["p50"]
     lockstep_run = run_pair(tmp_path, "--L-fx", "0.0", "--trace", str(tmp_path / "trace.csv"), rig=REALTIME_RIG,
                             emulator_args=("--command-delay", str(delay)), bus=BUS, timeout_s=HANG_S)
     assert lockstep_run.returncode == 0, lockstep_run.stderr
