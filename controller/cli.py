@@ -10,8 +10,9 @@ import argparse
 import json
 import logging
 import sys
+from pathlib import Path
 
-from canwire.config import ConfigError, load_toml
+from canwire.config import ConfigError
 from canwire.daemon import (
     EXIT_BAD_CONFIG,
     EXIT_OK,
@@ -24,13 +25,12 @@ from canwire.daemon import (
     write_json,
 )
 from controller.bus_io import ControllerBus
-from controller.config import DECOUPLING_MODES, ControllerConfig, load_controller_config
+from controller.config import DECOUPLING_MODES, ControllerConfig, config_rig, load_controller_config
 from controller.law import FineStageLaw, build_fine_stage_law, step_reference
 from controller.loop import ControlLoop, Outcome, Pacing, RunResult
 from controller.results import build_results, write_trace_csv
 
 PROGRAM = "canrig-controller"
-CONTROLLER_RIGS = ("fine_stage", "xy_table")  # what a controller config's `rig` may name
 log = logging.getLogger("canrig.controller")
 SUCCESSFUL = (Outcome.COMPLETED, Outcome.STOPPED)
 
@@ -53,7 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     try:
-        rig = config_rig(argv)
+        rig = rig_of(argv)
     except ConfigError as exc:
         return fail(PROGRAM, str(exc), EXIT_BAD_CONFIG)
     if rig == "xy_table":  # one command for every rig's controller, as the systemd unit needs
@@ -87,17 +87,15 @@ def main(argv: list[str] | None = None) -> int:
     return EXIT_OK
 
 
-def config_rig(argv: list[str] | None) -> str:
-    """The `rig` the controller config names (the fine stage if none). A config that cannot be
-    read goes on to the fine stage's loader, which fails with one line naming the problem."""
+def rig_of(argv: list[str] | None) -> str:
+    """The `rig` of the --config in argv (the fine stage if none). A config that cannot be read
+    goes on to the fine stage's loader, which fails with one line naming the problem."""
     peek = argparse.ArgumentParser(add_help=False)
     peek.add_argument("--config")
-    known, _ = peek.parse_known_args(argv)
-    try:
-        top = load_toml(known.config) if known.config else None
-    except ConfigError:
-        top = None
-    return "fine_stage" if top is None else top.choice("rig", CONTROLLER_RIGS, "fine_stage")
+    path = peek.parse_known_args(argv)[0].config
+    if path is None or not Path(path).is_file():
+        return "fine_stage"
+    return config_rig(path)
 
 
 def _load(args: argparse.Namespace) -> tuple[ControllerConfig, FineStageLaw, dict]:

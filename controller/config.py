@@ -16,6 +16,7 @@ from controller.models.fine_stage import FineStageModelParams
 ACTUATOR_ROLES = ("f_x1", "f_x2", "tau_y")
 SENSOR_ROLES = ("x_m", "theta_y")
 DECOUPLING_MODES = ("thrust_distribution", "precompensator")
+RIG_KINDS = ("fine_stage", "xy_table")  # what a controller config's `rig` may name; the first is the default
 
 
 @dataclass(frozen=True)
@@ -135,6 +136,11 @@ def bus_map_fields(
         sensors={role: _signal(top.section("sensors").section(role)) for role in sensor_roles},
         evaluation=_evaluation(top, sensor_roles),
     )
+
+
+def config_rig(path: str | Path) -> str:
+    """Which rig a controller config (or one that extends it) is for: its `rig`, the fine stage if absent."""
+    return load_toml(path).choice("rig", RIG_KINDS, RIG_KINDS[0])
 
 
 def load_controller_config(path: str | Path, **overrides: float | str) -> ControllerConfig:

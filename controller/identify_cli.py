@@ -1,7 +1,7 @@
 """canrig-identify-controller: identify the rig's frequency response matrix through the bus.
 
-Controller side only: it knows the bus and the DBC. The config's [identification] rig says
-which rig (the fine stage if absent):
+Controller side only: it knows the bus and the DBC. The `rig` of the controller config it
+extends says which rig (the fine stage if absent):
 - fine stage: per virtual actuation point L_fx it excites f_x, then tau_y, with a multisine
   (optionally around the stabilising PIDs), records x_m and theta_y;
 - XY table: per axis, a bias that keeps the axis sliding plus the multisine, records x_m, y_m.
@@ -30,14 +30,13 @@ from canwire.daemon import (
 )
 from canwire.config import ConfigError
 from controller.bus_io import ControllerBus
-from controller.config import BusMap, ControllerConfig, load_controller_config
+from controller.config import BusMap, ControllerConfig, config_rig, load_controller_config
 from controller.contouring.config import XYControllerConfig, load_xy_controller_config
 from controller.contouring.identification import AxisIdentificationConfig, identify_axes, load_axis_identification_config
 from controller.fidelity import fidelity_case
 from controller.identification.config import (
     IdentificationConfig,
     ExcitationPlan,
-    identification_rig,
     load_identification_config,
 )
 from controller.identification.report import summary, write_csv
@@ -48,8 +47,6 @@ from controller.loop import Pacing
 PROGRAM = "canrig-identify-controller"
 log = logging.getLogger("canrig.identify")
 
-
-RIGS = ("fine_stage", "xy_table")  # what a controller config's `rig` may name
 METHOD = {"multisine": "multisine (Schroeder phases)", "stepped_sine": "stepped sine, one line per dwell"}
 
 
@@ -76,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def load(args: argparse.Namespace) -> tuple[str, BusMap, ExcitationPlan]:
     """(rig, its controller config, its identification config); every problem fails here, at start."""
-    rig = identification_rig(args.config, RIGS)
+    rig = config_rig(args.config)
     if rig == "xy_table":
         if args.L_fx is not None or args.closed_loop is not None:
             raise ConfigError(f"{args.config}: --L-fx and --closed-loop are for the fine stage, this is the {rig} rig")

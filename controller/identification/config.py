@@ -77,11 +77,6 @@ class IdentificationConfig(ExcitationPlan):
     fidelity: str  # the registered model to compare with (controller/fidelity)
 
 
-def identification_rig(path: str | Path, kinds: tuple[str, ...]) -> str:
-    """Which rig an identification config is for: its controller config's `rig`, the first kind if absent."""
-    return load_toml(path).choice("rig", kinds, kinds[0])
-
-
 def load_excitation_plan(s: Section, period_s: float, inputs: tuple[str, ...], overrides: dict) -> dict:
     """The ExcitationPlan fields of an [identification] table; overrides: periods, settle_periods."""
     multisine_period = s.positive("multisine_period_s")
