@@ -6,19 +6,7 @@ import argparse
 import logging
 import sys
 
-from canwire.bus import BusOpenError
-from canwire.config import ConfigError
-from canwire.daemon import (
-    EXIT_BAD_CONFIG,
-    EXIT_NO_BUS,
-    EXIT_OK,
-    StopFlag,
-    add_bus_arguments,
-    fail,
-    open_bus_from,
-    setup_logging,
-    write_json,
-)
+from canwire.daemon import EXIT_OK, StopFlag, add_bus_arguments, load_then_open_bus, setup_logging, write_json
 from emulator.config import load_emulator_config
 from emulator.service import EmulatorService, Pacing
 
@@ -41,13 +29,10 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args.log_level, PROGRAM)
     stop = StopFlag()
-    try:
-        config = load_emulator_config(args.config, period_s=args.period)
-        bus, where = open_bus_from(args)
-    except ConfigError as exc:
-        return fail(PROGRAM, str(exc), EXIT_BAD_CONFIG)
-    except BusOpenError as exc:
-        return fail(PROGRAM, str(exc), EXIT_NO_BUS)
+    started = load_then_open_bus(PROGRAM, args, lambda: load_emulator_config(args.config, period_s=args.period))
+    if isinstance(started, int):
+        return started
+    config, bus, where = started
     try:
         service = EmulatorService(config, bus, Pacing(args.pacing), command_delay_s=args.command_delay)
         log.info("emulating %s on %s, %s pacing", config.path.name, where, args.pacing)

@@ -147,12 +147,8 @@ def rms_difference(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.sqrt(np.mean((a[both] - b[both]) ** 2)))
 
 
-def realtime_held(run: Run, max_incomplete_fraction: float, period_s: float | None = None) -> tuple[bool, str]:
-    """Did the machine hold the realtime rate? (A completed run with few late cycles.)
-
-    With `period_s`, also: did 99 % of the commands reach the emulator within the period of the
-    SYNC they answer? Only then can one constant delay in lockstep stand for the realtime run's.
-    """
+def realtime_held(run: Run, max_incomplete_fraction: float) -> tuple[bool, str]:
+    """Did the machine hold the realtime rate? (A completed run with few late cycles.)"""
     if run.controller is None:
         raise AssertionError(f"the realtime run wrote no results: {run.stderr}")
     if run.controller["outcome"] == "feedback_lost":
@@ -160,9 +156,14 @@ def realtime_held(run: Run, max_incomplete_fraction: float, period_s: float | No
     assert run.returncode == 0, run.stderr
     cycle_time = run.controller["cycle_time"]
     incomplete = cycle_time["incomplete_feedback_cycles"] / cycle_time["cycles"]
-    how = f"{incomplete:.0%} of cycles incomplete"
-    if period_s is None:
-        return incomplete <= max_incomplete_fraction, how
-    delay = run.emulator["command_delay_after_sync_s"]
-    how += f", SYNC-to-command delay p50 {1e3 * delay['p50']:.2f} ms, p99 {1e3 * delay['p99']:.2f} ms"
-    return incomplete <= max_incomplete_fraction and delay["p99"] < period_s, how
+    return incomplete <= max_incomplete_fraction, f"{incomplete:.0%} of cycles incomplete"
+
+
+def one_delay_stands_for(delays: dict, period_s: float, missed_in_transient: int = 0) -> tuple[bool, str]:
+    """Can one constant lockstep delay stand for a realtime run's timing? Only if 99 % of its
+    commands (`delays`: the emulator's command_delay_after_sync_s) came within the period of the
+    SYNC they answer, and no cycle of the compared transient went without feedback (the law then
+    held its command, which no lockstep run does)."""
+    how = (f"SYNC-to-command delay p50 {1e3 * delays['p50']:.2f} ms, p99 {1e3 * delays['p99']:.2f} ms "
+           f"(period {1e3 * period_s:g} ms), {missed_in_transient} cycles without feedback in the transient")
+    return delays["p99"] < period_s and missed_in_transient == 0, how

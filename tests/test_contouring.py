@@ -22,7 +22,7 @@ from controller.contouring.metrics import contour_error, contour_metrics
 from controller.contouring.reference import ANGLE, RADIUS, circle_centre, circle_reference
 from controller.laws.friction_compensation import FrictionModel, friction_feedforward
 from controller.laws.velocity import BackwardDifference
-from daemons import ROOT, env, realtime_held, run_pair
+from daemons import ROOT, env, one_delay_stands_for, realtime_held, run_pair
 
 RIG = ROOT / "rigs" / "xy_table"
 CONFIG = RIG / "controller.toml"
@@ -196,7 +196,10 @@ def test_contouring_in_realtime_reaches_the_lockstep_contour_error(tmp_path):
     for _attempt in range(XY_REALTIME_ATTEMPTS):
         realtime = run_pair(tmp_path / "rt", *common, "--pacing", "realtime", rig="xy_table",
                             emulator_args=("--pacing", "realtime", *common))
-        held, how = realtime_held(realtime, 0.03, XY_REALTIME_PERIOD_S)
+        held, how = realtime_held(realtime, 0.03)
+        if held:
+            held, timing = one_delay_stands_for(realtime.emulator["command_delay_after_sync_s"], XY_REALTIME_PERIOD_S)
+            how = f"{how}, {timing}"
         if held:
             break
     else:

@@ -14,7 +14,7 @@ import sys
 import numpy as np
 import pytest
 
-from daemons import ROOT, UdpBus, env, start_emulator, stop, wait_for_line, EMULATOR_READY
+from daemons import ROOT, UdpBus, env, one_delay_stands_for, start_emulator, stop, wait_for_line, EMULATOR_READY
 
 pytestmark = pytest.mark.processes
 IDENTIFY_TOML = ROOT / "rigs" / "fine_stage" / "identify.toml"
@@ -151,8 +151,6 @@ def _realtime_identification(out) -> tuple[bool, str]:
     assert report["pacing"] == "realtime" and report["period_s"] == REALTIME_PERIOD_S
     cycles = 2 * (1 + REALTIME_PERIODS) * 250  # two experiments, 250 cycles per multisine period
     incomplete = report["incomplete_feedback_cycles"] / cycles
-    delay = json.loads((out / "emulator.json").read_text())["command_delay_after_sync_s"]
-    how = (f"{incomplete:.1%} of cycles without complete feedback, SYNC-to-command delay "
-           f"p50 {1e3 * delay['p50']:.2f} ms, p99 {1e3 * delay['p99']:.2f} ms")
-    held = incomplete <= REALTIME_MAX_INCOMPLETE and delay["p99"] < REALTIME_PERIOD_S
-    return held, how
+    delays = json.loads((out / "emulator.json").read_text())["command_delay_after_sync_s"]
+    fits, timing = one_delay_stands_for(delays, REALTIME_PERIOD_S)
+    return incomplete <= REALTIME_MAX_INCOMPLETE and fits, f"{incomplete:.1%} of cycles without complete feedback, {timing}"

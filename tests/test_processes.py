@@ -25,6 +25,7 @@ from daemons import (
     read_json,
     cycles_missed_in,
     read_trace,
+    one_delay_stands_for,
     realtime_held,
     rms_difference,
     run_pair,
@@ -313,10 +314,11 @@ def test_realtime_and_lockstep_agree_when_their_delays_agree(tmp_path):
         realtime = run_pair(tmp_path / "rt", *common, "--pacing", "realtime", "--trace", str(tmp_path / "rt.csv"),
                             emulator_args=("--pacing", "realtime", "--period", str(REALTIME_PERIOD_S)),
                             controller_config=config)
-        held, how = realtime_held(realtime, MAX_INCOMPLETE_FRACTION, REALTIME_PERIOD_S)
+        held, how = realtime_held(realtime, MAX_INCOMPLETE_FRACTION)
         if held:
             missed = cycles_missed_in(read_trace(tmp_path / "rt.csv"), STEP_AT_S, TRANSIENT_S)
-            held, how = missed == 0, f"{how}, {missed} cycles without feedback in the step's first {TRANSIENT_S} s"
+            held, timing = one_delay_stands_for(realtime.emulator["command_delay_after_sync_s"], REALTIME_PERIOD_S, missed)
+            how = f"{how}, {timing}"
         if held:
             break
     else:

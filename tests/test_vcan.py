@@ -40,6 +40,7 @@ from daemons import (
     env,
     read_json,
     read_trace,
+    one_delay_stands_for,
     realtime_held,
     rms_difference,
     run_pair,
@@ -412,10 +413,9 @@ def test_realtime_on_vcan_agrees_with_lockstep_at_the_delay_it_showed(realtime, 
     period = _realtime_period_s()
     delays = realtime.run.emulator["command_delay_after_sync_s"]
     step_at = _rig_toml(REALTIME_RIG, "controller")["scenario"]["step_at_s"]
-    missed = cycles_missed_in(read_trace(realtime.trace_path), step_at, TRANSIENT_S)
-    if delays["p99"] >= period or missed:
-        pytest.skip(f"the realtime run's timing is not one lockstep delay: SYNC-to-command p99 "
-                    f"{1e3 * delays['p99']:.1f} ms (period {1e3 * period:g} ms), {missed} missed cycles in the step")
+    fits, timing = one_delay_stands_for(delays, period, cycles_missed_in(read_trace(realtime.trace_path), step_at, TRANSIENT_S))
+    if not fits:
+        pytest.skip(f"the realtime run's timing is not one lockstep delay: {timing}")
     delay = delays["p50"]
     lockstep_run = run_pair(tmp_path, "--L-fx", "0.0", "--trace", str(tmp_path / "trace.csv"), rig=REALTIME_RIG,
                             emulator_args=("--command-delay", str(delay)), bus=BUS, timeout_s=HANG_S)
