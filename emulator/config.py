@@ -4,67 +4,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import cantools
 
 from canwire.codec import message_by_name, require_signal
-from canwire.config import ConfigError, Section, dbc_named_by, load_toml, parameters_named_by
-from emulator.physics.fine_stage import FineStagePhysicsParams
-from emulator.physics.friction_axis import AxisParams
+from canwire.config import ConfigError, Section, dbc_named_by, load_toml
+from emulator.rig import RigKind
+from emulator.rigs import RIGS
 
 MIN_SUBSTEPS = 10  # the issue's floor: integrate at least 10x finer than the control period
-
-
-@dataclass(frozen=True)
-class FineStageSetup:
-    """Paper 000's fine stage: Table 1 and where the two x VCMs sit."""
-
-    params: FineStagePhysicsParams
-    actuator_heights: tuple[float, float]
-
-
-@dataclass(frozen=True)
-class XYTableSetup:
-    """Paper 003's XY table: one friction axis per table axis."""
-
-    axes: dict[str, AxisParams]  # "x", "y"
-
-
-def _fine_stage_setup(top: Section) -> FineStageSetup:
-    params = parameters_named_by(top, "plant", FineStagePhysicsParams.from_mapping)
-    geometry = top.section("geometry")
-    return FineStageSetup(params, (geometry.get("L_fx1", float), geometry.get("L_fx2", float)))
-
-
-def _xy_axes(values: Mapping[str, Any]) -> dict[str, AxisParams]:
-    unknown = sorted(set(values) - {"x", "y", "friction_model"})  # the band is the controller's
-    if unknown:
-        raise ValueError(f"unknown XY table section(s): {', '.join(unknown)}")
-    missing = sorted({"x", "y"} - set(values))
-    if missing:
-        raise ValueError(f"missing XY table axis section(s): {', '.join(missing)}")
-    return {axis: AxisParams.from_mapping(values[axis]) for axis in ("x", "y")}
-
-
-def _xy_table_setup(top: Section) -> XYTableSetup:
-    return XYTableSetup(parameters_named_by(top, "plant", _xy_axes))
-
-
-@dataclass(frozen=True)
-class RigKind:
-    """What a config's `rig` selects: the plant's inputs (one drive each), what sensors can
-    report, and how its plant parameters are read."""
-
-    plant_inputs: tuple[str, ...]
-    quantities: tuple[str, ...]
-    load_plant: Callable[[Section], Any]
-
-
-RIG_KINDS = {
-    "fine_stage": RigKind(("f_x1", "f_x2", "tau_y"), ("x_m", "theta_y"), _fine_stage_setup),
-    "xy_table": RigKind(("u_x", "u_y"), ("x_m", "y_m"), _xy_table_setup),
-}
 
 
 @dataclass(frozen=True)
@@ -103,8 +52,8 @@ class TruthConfig:
 class EmulatorConfig:
     path: Path
     db: cantools.database.can.Database
-    rig: str  # a key of RIG_KINDS
-    plant: Any  # that kind's setup: FineStageSetup or XYTableSetup
+    rig: str  # a key of emulator.rigs.RIGS
+    plant: Any  # that rig's plant setup (its load_plant's result)
     period_s: float
     substeps: int
     lockstep_command_delay_s: float
@@ -132,8 +81,8 @@ def load_emulator_config(path: str | Path, period_s: float | None = None) -> Emu
     """Read and check the emulator config; any problem raises ConfigError (one line)."""
     top = load_toml(path)
     db = dbc_named_by(top)
-    rig = top.choice("rig", tuple(RIG_KINDS))
-    kind = RIG_KINDS[rig]
+    rig = top.choice("rig", tuple(RIGS))
+    kind = RIGS[rig]
     timing = top.section("timing")
     e2e = top.section("e2e")
     conventions = top.section("conventions")
@@ -219,7 +168,7 @@ def _check_against_dbc(config: EmulatorConfig, top: Section) -> None:
             require_signal(db, t.message, t.signal)
     except ValueError as exc:
         raise ConfigError(f"{config.path}: DBC {top.values['dbc']} does not match: {exc}") from None
-    inputs = RIG_KINDS[config.rig].plant_inputs
+    inputs = RIGS[config.rig].plant_inputs
     if sorted(d.plant_input for d in config.drives) != sorted(inputs):
         raise top.error("drives", f"need exactly one drive for each plant input {inputs}")
 

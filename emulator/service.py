@@ -20,7 +20,8 @@ from canwire.codec import BusCodec, Rx, RxError
 from canwire.pacing import Pacing
 from emulator.config import DriveConfig, EmulatorConfig
 from emulator.drives.cia402 import Emergency
-from emulator.rigs import PlantSample, build_rig
+from emulator.rig import PlantSample
+from emulator.rigs import RIGS
 
 log = logging.getLogger("canrig.emulator")
 
@@ -41,7 +42,7 @@ class EmulatorService:
         self.bus = bus
         self.pacing = pacing
         self.clock = clock
-        self.rig = build_rig(config)
+        self.rig = RIGS[config.rig].rig_class(config)
         self.codec = BusCodec(
             config.db, config.rx_messages(), config.tx_messages(), config.counter_signal, config.crc_signal
         )

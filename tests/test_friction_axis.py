@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from emulator.physics.friction_axis import (
+from emulator.rigs.xy_table.physics import (
     AxisParams,
     AxisState,
     FrictionLevels,

@@ -10,7 +10,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from emulator.physics.fine_stage import FineStagePhysicsParams, FineStagePlant
+from emulator.rigs.fine_stage.physics import FineStagePhysicsParams, FineStagePlant
 from emulator.physics.integrator import ExponentialIntegrator
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -14,7 +14,7 @@ import pytest
 from scipy.optimize import brentq
 
 from controller.models.fine_stage import FineStageModelParams, frequency_response
-from emulator.physics.fine_stage import FineStagePhysicsParams, FineStagePlant
+from emulator.rigs.fine_stage.physics import FineStagePhysicsParams, FineStagePlant
 from emulator.physics.integrator import ExponentialIntegrator
 
 ROOT = Path(__file__).resolve().parents[1]

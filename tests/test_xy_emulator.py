@@ -13,7 +13,7 @@ import pytest
 
 from canwire.config import ConfigError
 from emulator.config import load_emulator_config
-from emulator.physics.friction_axis import AxisState, advance
+from emulator.rigs.xy_table.physics import AxisState, advance
 from test_emulator_service import SW_FAULT, SW_OPERATION_ENABLED, Node, enable_all
 
 RIG = Path(__file__).resolve().parent.parent / "rigs" / "xy_table"

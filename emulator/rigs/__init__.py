@@ -1,20 +1,13 @@
-"""The emulated rigs: each is its plant and its drives, advanced in simulated time.
+"""The registry of emulated rigs: the one place on the emulator's side that names them.
 
-`build_rig` picks the rig class for a config's `rig` kind; the kinds, with the plant inputs
-their drives may drive and the quantities their sensors may report, are in emulator.config.
+Each rig is a folder here (its physics, its rig class over the shared `TickedRig`, the part of
+the config it reads) whose package exports `RIG`, a `RigKind`. The spine (config, service, cli)
+finds a rig only through `RIGS`; a rig imports the spine, never another rig.
 """
 
 from __future__ import annotations
 
-from emulator.config import EmulatorConfig
-from emulator.rigs.base import PlantSample, TickedRig
-from emulator.rigs.fine_stage import FineStageRig
-from emulator.rigs.xy_table import XYTableRig
+from emulator.rig import RigKind
+from emulator.rigs import fine_stage, xy_table
 
-RIG_CLASSES: dict[str, type[TickedRig]] = {"fine_stage": FineStageRig, "xy_table": XYTableRig}
-
-__all__ = ["PlantSample", "TickedRig", "build_rig"]
-
-
-def build_rig(config: EmulatorConfig) -> TickedRig:
-    return RIG_CLASSES[config.rig](config)
+RIGS: dict[str, RigKind] = {"fine_stage": fine_stage.RIG, "xy_table": xy_table.RIG}

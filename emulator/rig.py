@@ -1,4 +1,5 @@
-"""What every emulated rig shares: drives and a plant advanced on a fixed grid of ticks.
+"""What every emulated rig shares: drives and a plant advanced on a fixed grid of ticks, and
+the `RigKind` a rig folder (emulator/rigs/<rig>/) registers in emulator/rigs/__init__.py.
 
 No bus here: the node I/O layer hands decoded commands in and reads samples out. Time is
 always an argument. The plant is integrated on a fixed internal grid of `substeps` ticks
@@ -14,9 +15,13 @@ import heapq
 import itertools
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Callable
 
-from emulator.config import EmulatorConfig
+from canwire.config import Section
 from emulator.drives.cia402 import Drive, Emergency
+
+if TYPE_CHECKING:  # the config module looks rigs up in the registry, which imports this one
+    from emulator.config import EmulatorConfig
 
 
 @dataclass(frozen=True)
@@ -94,3 +99,14 @@ class TickedRig:
 
     def _inputs(self) -> dict[str, float]:
         return {self._input_of[name]: drive.output() for name, drive in self.drives.items()}
+
+
+@dataclass(frozen=True)
+class RigKind:
+    """What an emulator config's `rig` selects: the plant's inputs (one drive each), what its
+    sensors can report, how its plant parameters are read, and the rig class that runs it."""
+
+    plant_inputs: tuple[str, ...]
+    quantities: tuple[str, ...]
+    load_plant: Callable[[Section], Any]  # the config's top table -> that rig's plant setup
+    rig_class: Callable[[EmulatorConfig], TickedRig]

@@ -1,15 +1,19 @@
 """The XY table of paper 003: two feed-drive axes with stiction and Coulomb friction.
 
 The axes are independent plants (the paper's two type-one axes); each is solved exactly from
-friction event to friction event (emulator.physics.friction_axis), so one call covers any
+friction event to friction event (physics.py beside this module), so one call covers any
 number of ticks with the command held.
 """
 
 from __future__ import annotations
 
-from emulator.config import EmulatorConfig
-from emulator.physics.friction_axis import AxisState, advance
-from emulator.rigs.base import TickedRig
+from typing import TYPE_CHECKING
+
+from emulator.rig import TickedRig
+from emulator.rigs.xy_table.physics import AxisState, advance
+
+if TYPE_CHECKING:  # emulator.config finds rigs through the registry
+    from emulator.config import EmulatorConfig
 
 AXES = {"u_x": ("x", "x_m"), "u_y": ("y", "y_m")}  # plant input -> (axis, the quantity it moves)
 

@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from emulator.config import RIG_KINDS, EmulatorConfig
-from emulator.physics.fine_stage import FineStagePlant
 from emulator.physics.integrator import ExponentialIntegrator
-from emulator.rigs.base import TickedRig
+from emulator.rig import TickedRig
+from emulator.rigs.fine_stage.physics import FineStagePlant
 
-INPUTS = RIG_KINDS["fine_stage"].plant_inputs  # the order of the plant's input vector u
+if TYPE_CHECKING:  # emulator.config finds rigs through the registry
+    from emulator.config import EmulatorConfig
+
+INPUTS = ("f_x1", "f_x2", "tau_y")  # the order of the plant's input vector u, one drive each
+QUANTITIES = ("x_m", "theta_y")  # what the sensors can report
 
 
 class FineStageRig(TickedRig):
