@@ -1,4 +1,5 @@
-"""The controller's rig config: roles mapped to DBC messages and signals, laws and scenario."""
+"""What every rig's controller config shares: roles mapped to DBC messages and signals, E2E and
+CANopen conventions, timing. A rig's own config (controller/rigs/<rig>/config.py) extends `BusMap`."""
 
 from __future__ import annotations
 
@@ -9,15 +10,7 @@ from typing import Any, Protocol
 import cantools
 
 from canwire.codec import message_by_name, require_signal
-from canwire.config import ConfigError, Section, dbc_named_by, load_toml, parameters_named_by
-from controller.laws.pid import DEFAULT_POLE_PATTERNS
-from controller.models.fine_stage import FineStageModelParams
-
-ACTUATOR_ROLES = ("f_x1", "f_x2", "tau_y")
-SENSOR_ROLES = ("x_m", "theta_y")
-DECOUPLING_MODES = ("thrust_distribution", "precompensator")
-RIG_KINDS = ("fine_stage", "xy_table")  # what a controller config's `rig` may name; the first is the default
-
+from canwire.config import ConfigError, Section, dbc_named_by
 
 @dataclass(frozen=True)
 class DriveRole:
@@ -46,32 +39,6 @@ class Timing:
     startup_timeout_s: float
     enable_timeout_cycles: int
     analysis_loop_delay_s: float
-
-
-@dataclass(frozen=True)
-class Actuation:
-    L_fx1: float
-    L_fx2: float
-    decoupling: str
-    L_fx: float
-    precompensator_physical_L_fx: float
-
-
-@dataclass(frozen=True)
-class LoopConfig:
-    bandwidth_hz: float
-    limit: float
-    damping: float  # of the dominant closed-loop pole pair at 2 pi bandwidth_hz
-    real_pole_ratio: float  # the double real pole sits at this multiple of 2 pi bandwidth_hz
-
-
-@dataclass(frozen=True)
-class StepScenario:
-    step_m: float
-    step_at_s: float
-    duration_s: float
-    x_settle_band: float
-    theta_settle_band_rad: float
 
 
 class Scenario(Protocol):
@@ -106,16 +73,6 @@ class BusMap:
         return [self.sync_message] + [d.command_message for d in self.drives.values()]
 
 
-@dataclass(frozen=True)
-class ControllerConfig(BusMap):
-    """The fine stage's controller: the bus map plus its design model, decoupling and loops."""
-
-    model: FineStageModelParams
-    actuation: Actuation
-    loop_x: LoopConfig
-    loop_theta: LoopConfig
-
-
 def bus_map_fields(
     top: Section, drive_roles: tuple[str, ...], sensor_roles: tuple[str, ...], overrides: dict
 ) -> dict[str, Any]:
@@ -138,27 +95,6 @@ def bus_map_fields(
     )
 
 
-def config_rig(path: str | Path) -> str:
-    """Which rig a controller config (or one that extends it) is for: its `rig`, the fine stage if absent."""
-    return load_toml(path).choice("rig", RIG_KINDS, RIG_KINDS[0])
-
-
-def load_controller_config(path: str | Path, **overrides: float | str) -> ControllerConfig:
-    """Read and check the config; overrides replace actuation/timing keys (e.g. L_fx, period_s)."""
-    top = load_toml(path)
-    config = ControllerConfig(
-        **bus_map_fields(top, ACTUATOR_ROLES, SENSOR_ROLES, overrides),
-        scenario=_scenario(top.section("scenario"), overrides),
-        model=parameters_named_by(top, "plant", FineStageModelParams.from_mapping),
-        actuation=_actuation(top.section("actuation"), overrides),
-        loop_x=_loop(top.section("loops").section("x"), "x"),
-        loop_theta=_loop(top.section("loops").section("theta_y"), "theta"),
-    )
-    limits = {"f_x1": config.loop_x.limit, "f_x2": config.loop_x.limit, "tau_y": config.loop_theta.limit}
-    check_bus_map_against_dbc(config, top, limits)
-    return config
-
-
 def _timing(s: Section, overrides: dict) -> Timing:
     return Timing(
         period_s=float(overrides.get("period_s") or s.positive("period_s")),
@@ -176,26 +112,6 @@ def _fraction(s: Section, key: str) -> float:
     if value >= 1.0:
         raise s.error(key, f"must be below 1 (a fraction of the period), got {value}")
     return value
-
-
-def _actuation(s: Section, overrides: dict) -> Actuation:
-    return Actuation(
-        L_fx1=s.get("L_fx1", float),
-        L_fx2=s.get("L_fx2", float),
-        decoupling=str(overrides.get("decoupling") or s.choice("decoupling", DECOUPLING_MODES)),
-        L_fx=float(overrides["L_fx"]) if overrides.get("L_fx") is not None else s.get("L_fx", float),
-        precompensator_physical_L_fx=s.get("precompensator_physical_L_fx", float),
-    )
-
-
-def _loop(s: Section, name: str) -> LoopConfig:
-    damping, ratio = DEFAULT_POLE_PATTERNS[name]
-    return LoopConfig(
-        bandwidth_hz=s.positive("bandwidth_hz"),
-        limit=s.positive("limit"),
-        damping=s.positive("damping", float, damping),
-        real_pole_ratio=s.positive("real_pole_ratio", float, ratio),
-    )
 
 
 def _drive(role: str, s: Section) -> DriveRole:
@@ -221,16 +137,6 @@ def _evaluation(top: Section, sensor_roles: tuple[str, ...]) -> dict[str, Signal
         return {}
     evaluation = top.section("evaluation")
     return {role: _signal(evaluation.section(role)) for role in sensor_roles if role in evaluation.values}
-
-
-def _scenario(s: Section, overrides: dict) -> StepScenario:
-    return StepScenario(
-        step_m=s.get("step_m", float),
-        step_at_s=s.get("step_at_s", float),
-        duration_s=float(overrides.get("duration_s") or s.positive("duration_s")),
-        x_settle_band=s.positive("x_settle_band"),
-        theta_settle_band_rad=s.positive("theta_settle_band_rad"),
-    )
 
 
 def check_bus_map_against_dbc(config: BusMap, top: Section, limits: dict[str, float]) -> None:

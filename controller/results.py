@@ -1,4 +1,4 @@
-"""A run's results: metrics, cycle-time statistics, frame counts, bus load, design report."""
+"""What every run's results report: outcome, cycle-time statistics, frame counts, bus load; the trace as CSV."""
 
 from __future__ import annotations
 
@@ -6,26 +6,9 @@ import csv
 from pathlib import Path
 
 from controller.bus_io import ControllerBus
-from controller.config import BusMap, ControllerConfig
-from controller.evaluation.metrics import bus_load, distribution, regulation_metrics, step_metrics
+from controller.config import BusMap
+from controller.evaluation.metrics import bus_load, distribution
 from controller.loop import Pacing, RunResult, Trace
-
-
-def build_results(
-    config: ControllerConfig, pacing: Pacing, run: RunResult, bus: ControllerBus, design: dict
-) -> dict:
-    return {
-        "rig": "fine_stage",
-        **common_results(config, pacing, run, bus),
-        "decoupling": config.actuation.decoupling,
-        "L_fx": config.actuation.L_fx,
-        "metrics": {
-            "measured": _step_response(config, run.trace, run.trace.measured),
-            "true": _step_response(config, run.trace, run.trace.true) if run.trace.true else None,
-        },
-        "design": design,
-    }
-
 
 def common_results(config: BusMap, pacing: Pacing, run: RunResult, bus: ControllerBus) -> dict:
     """What every rig's results report: outcome, cycle times, frames, emergencies, bus load."""
@@ -41,23 +24,6 @@ def common_results(config: BusMap, pacing: Pacing, run: RunResult, bus: Controll
             for role, code, reg in run.emergencies
         ],
         "bus_load": _bus_load(config, run, bus),
-    }
-
-
-def _step_response(config: ControllerConfig, trace: Trace, values: dict[str, list[float]]) -> dict:
-    scenario = config.scenario
-    if not trace.t or "x_m" not in values:
-        return {"x": None, "theta_y": None}
-    x = step_metrics(trace.t, values["x_m"], scenario.step_m, scenario.step_at_s, scenario.x_settle_band)
-    theta = regulation_metrics(trace.t, values["theta_y"], scenario.step_at_s, scenario.theta_settle_band_rad)
-    return {
-        "x": {**x, "settle_band_m": scenario.x_settle_band * scenario.step_m},
-        "theta_y": {
-            "peak_rad": theta["peak"],
-            "peak_time_s": theta["peak_time_s"],
-            "settling_time_s": theta["settling_time_s"],
-            "settle_band_rad": scenario.theta_settle_band_rad,
-        },
     }
 
 

@@ -66,7 +66,7 @@ def run_configuration(args: argparse.Namespace, feedrate: float, configuration: 
     tag = f"{feedrate:g}_{configuration.name}"
     bus = bus_arguments(args.interface, args.channel)
     emulator_cmd = [sys.executable, "-m", "emulator", "--config", args.emulator_config, *bus]
-    controller_cmd = [sys.executable, "-m", "controller.contouring.cli", "--config", args.controller_config, *bus,
+    controller_cmd = [sys.executable, "-m", "controller.rigs.xy_table.cli", "--config", args.controller_config, *bus,
                       "--feedrate", str(feedrate), *configuration.arguments(), "--results", str(out / f"run_{tag}.json"),
                       "--json"]
     done = run_pair(emulator_cmd, controller_cmd, out, tag)

@@ -24,7 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     bus = bus_arguments(args.interface, args.channel)
     emulator_cmd = [sys.executable, "-m", "emulator", "--config", args.emulator_config, *bus]
-    controller_cmd = [sys.executable, "-m", "controller.contouring.friction_id_cli", "--config", args.controller_config,
+    controller_cmd = [sys.executable, "-m", "controller.rigs.xy_table.friction_id_cli", "--config", args.controller_config,
                       *bus, "--results", str(out / "friction_id.json"), "--json"]
     done = run_pair(emulator_cmd, controller_cmd, out, "friction_id")
     print(done.stdout, end="")

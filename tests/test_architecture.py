@@ -4,6 +4,9 @@ Static: every module of controller/, emulator/ and canwire/ parsed with `ast` (a
 relative imports, at any depth, plus importlib.import_module/__import__ with literal names).
 Runtime: a fresh interpreter imports the controller and must not have loaded any emulator module.
 Frames are built only through cantools: no struct packing or int byte conversion in the packages.
+Rigs: on each side a rig is a folder `<side>/rigs/<rig>/`; the spine (everything else on that
+side) imports no rig but through the registry `<side>/rigs/__init__.py`, and a rig imports the
+spine and itself, never another rig. Both rules are checked for every folder found.
 """
 
 from __future__ import annotations
@@ -80,6 +83,41 @@ def import_violations(root: Path, package: str) -> list[str]:
     return problems
 
 
+SIDES = ("controller", "emulator")
+
+
+def rig_names(root: Path, side: str) -> list[str]:
+    """The rig folders of one side: packages directly under <side>/rigs/."""
+    return sorted(p.parent.name for p in (root / side / "rigs").glob("*/__init__.py"))
+
+
+def rig_of_module(module: str, side: str) -> str | None:
+    """The rig a dotted module name belongs to (None for the spine and the registry)."""
+    parts = module.split(".")
+    return parts[2] if len(parts) > 2 and parts[:2] == [side, "rigs"] else None
+
+
+def rig_violations(root: Path, side: str) -> list[str]:
+    """Spine modules importing a rig, and rigs importing another rig."""
+    registry = f"{side}.rigs"
+    rigs = set(rig_names(root, side))
+    problems = []
+    for path in sorted((root / side).rglob("*.py")):
+        module, is_package = module_name(path, root)
+        own = rig_of_module(module, side)
+        seen = set()  # `from x import y` yields x and x.y: one problem per line and rig
+        for line, target in imported_modules(path.read_text(encoding="utf-8"), module, is_package):
+            imported = rig_of_module(target, side)
+            if imported not in rigs or imported == own or (line, imported) in seen:
+                continue
+            if own is None and module == registry:
+                continue  # the registry is the one place that names the rigs
+            seen.add((line, imported))
+            who = "the spine" if own is None else f"rig {own}"
+            problems.append(f"{path.relative_to(root)}:{line}: {who} imports {target}")
+    return problems
+
+
 def byte_packing_uses(source: str) -> list[tuple[int, str]]:
     """struct packing and int.to_bytes/from_bytes, however they are spelled."""
     tree = ast.parse(source)
@@ -110,13 +148,13 @@ def byte_packing_uses(source: str) -> list[tuple[int, str]]:
     [
         ("import emulator", "controller.loop", False, "emulator"),
         ("import emulator.rigs as r", "controller.loop", False, "emulator.rigs"),
-        ("from emulator.physics import fine_stage", "controller.loop", False, "emulator.physics"),
+        ("from emulator.rigs import fine_stage", "controller.loop", False, "emulator.rigs.fine_stage"),
         ("def f():\n    from emulator import rig\n", "controller.loop", False, "emulator"),
         ("from ... import emulator", "controller.laws.pid", False, BEYOND_TOP),
         ("from ..emulator import rig", "controller.loop", False, BEYOND_TOP),
         ("from .. import loop", "controller.laws.pid", False, "controller.loop"),
         ("from .. import loop", "controller.laws", True, "controller.loop"),
-        ("from ..models.fine_stage import x", "controller.laws.pid", False, "controller.models.fine_stage"),
+        ("from ..rigs.fine_stage import x", "controller.laws.pid", False, "controller.rigs.fine_stage"),
         ("from . import cia402", "emulator.drives", True, "emulator.drives.cia402"),
         ("import importlib\nimportlib.import_module('emulator.rigs')", "controller.loop", False, "emulator.rigs"),
         ("class A:\n    def m(self):\n        import emulator\n", "controller.loop", False, "emulator"),
@@ -166,6 +204,31 @@ def test_package_has_modules(package: str) -> None:
 @pytest.mark.parametrize("package", PACKAGES)
 def test_no_forbidden_imports(package: str) -> None:
     assert import_violations(ROOT, package) == []
+
+
+@pytest.mark.parametrize("side", SIDES)
+def test_each_side_has_the_same_rig_folders(side: str) -> None:
+    assert rig_names(ROOT, side) == rig_names(ROOT, "controller" if side == "emulator" else "emulator")
+    assert {"fine_stage", "xy_table"} <= set(rig_names(ROOT, side))
+
+
+@pytest.mark.parametrize("side", SIDES)
+def test_spine_imports_no_rig_and_rigs_not_each_other(side: str) -> None:
+    assert rig_violations(ROOT, side) == []
+
+
+def test_rig_checker_sees_a_spine_or_cross_rig_import(tmp_path: Path) -> None:
+    for folder in ("controller/rigs/a", "controller/rigs/b", "controller/laws"):
+        (tmp_path / folder).mkdir(parents=True)
+        (tmp_path / folder / "__init__.py").write_text("")
+    (tmp_path / "controller" / "__init__.py").write_text("")
+    (tmp_path / "controller" / "rigs" / "__init__.py").write_text("from controller.rigs import a, b\n")
+    (tmp_path / "controller" / "laws" / "pid.py").write_text("from controller.rigs.a import law\n")
+    (tmp_path / "controller" / "rigs" / "b" / "law.py").write_text("from ..a.model import M\nfrom . import own\n")
+    problems = rig_violations(tmp_path, "controller")
+    assert len(problems) == 2, problems
+    assert "controller/laws/pid.py:1: the spine imports controller.rigs.a" in problems[0]
+    assert "rig b imports controller.rigs.a.model" in problems[1]
 
 
 @pytest.mark.parametrize("package", PACKAGES)

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from canwire.config import ConfigError, load_toml
-from controller.config import load_controller_config
+from controller.rigs.fine_stage.config import load_controller_config
 from emulator.config import load_emulator_config
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 
 from canwire.config import ConfigError
-from controller.contouring.config import load_xy_controller_config
-from controller.contouring.law import ContouringLaw, servo_gain
-from controller.contouring.metrics import contour_error, contour_metrics
-from controller.contouring.reference import ANGLE, RADIUS, circle_centre, circle_reference
+from controller.rigs.xy_table.config import load_xy_controller_config
+from controller.rigs.xy_table.law import ContouringLaw, servo_gain
+from controller.rigs.xy_table.metrics import contour_error, contour_metrics
+from controller.rigs.xy_table.reference import ANGLE, circle_centre, circle_reference, RADIUS
 from controller.laws.friction_compensation import FrictionModel, friction_feedforward
 from controller.laws.velocity import BackwardDifference
 from daemons import ROOT, env, one_delay_stands_for, realtime_held, run_pair

@@ -24,7 +24,7 @@ import can
 import pytest
 
 from controller.bus_io import ControllerBus
-from controller.config import ControllerConfig, load_controller_config
+from controller.rigs.fine_stage.config import ControllerConfig, load_controller_config
 from controller.drive_master import (
     CW_DISABLE_VOLTAGE,
     CW_ENABLE_OPERATION,
@@ -37,7 +37,7 @@ from controller.drive_master import (
     drive_status,
     is_disabled,
 )
-from controller.law import build_fine_stage_law, step_reference
+from controller.rigs.fine_stage.law import build_fine_stage_law, step_reference
 from controller.loop import ControlLoop, Outcome, Pacing, RunResult
 from emulator.config import EmulatorConfig, load_emulator_config
 from emulator.drives.cia402 import Drive, DriveState, Emergency, statusword

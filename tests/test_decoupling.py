@@ -18,7 +18,7 @@ from controller.laws.decoupling import (
     precompensator_matrix,
     thrust_ratio,
 )
-from controller.models.fine_stage import FineStageModelParams, frequency_response
+from controller.rigs.fine_stage.model import FineStageModelParams, frequency_response
 
 ROOT = Path(__file__).resolve().parents[1]
 PLANT_TOML = ROOT / "rigs" / "fine_stage" / "plant.toml"

@@ -10,11 +10,12 @@ import pytest
 
 from canwire.config import ConfigError
 from controller import identify_cli
-from controller.analysis.margins import coupled_state_space, discretize_with_delay
-from controller.config import load_controller_config
+from controller.analysis.margins import discretize_with_delay
+from controller.rigs.fine_stage.analysis import coupled_state_space
+from controller.rigs.fine_stage.config import load_controller_config
 from controller.fidelity import Tolerance, compare, fidelity_case, known_cases
-from controller.fidelity.fine_stage import TOLERANCE, sampled_response
-from controller.identification.config import INPUTS, OUTPUTS, load_identification_config
+from controller.rigs.fine_stage.fidelity import sampled_response, TOLERANCE
+from controller.rigs.fine_stage.identification import INPUTS, load_identification_config, OUTPUTS
 from controller.identification.estimate import (
     Experiment,
     FrequencyResponse,
@@ -23,9 +24,9 @@ from controller.identification.estimate import (
     fill_gaps,
 )
 from controller.identification.excitation import Multisine, log_frequency_grid
-from controller.identification.law import EXCITE, IdentificationLaw, excitation_reference
-from controller.identification.run import config_at, stabiliser
-from controller.law import build_decoupler
+from controller.rigs.fine_stage.identification import excitation_reference, EXCITE, IdentificationLaw
+from controller.rigs.fine_stage.identification import config_at, stabiliser
+from controller.rigs.fine_stage.law import build_decoupler
 
 ROOT = Path(__file__).resolve().parents[1]
 IDENTIFY_TOML = ROOT / "rigs" / "fine_stage" / "identify.toml"

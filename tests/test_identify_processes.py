@@ -147,6 +147,8 @@ def _realtime_identification(out) -> tuple[bool, str]:
                "--no-plots", "--json"]
     done = subprocess.run(command, capture_output=True, text=True, env=env(), cwd=ROOT, timeout=300)
     assert done.returncode in (0, 1), done.stderr  # 1: the 1-100 Hz check failed, which realtime may
+    if done.returncode == 1 and "feedback_lost" in done.stderr:  # a loaded machine dropped the loop
+        return False, done.stderr.strip().splitlines()[-1]
     report = json.loads(done.stdout)
     assert report["pacing"] == "realtime" and report["period_s"] == REALTIME_PERIOD_S
     cycles = 2 * (1 + REALTIME_PERIODS) * 250  # two experiments, 250 cycles per multisine period

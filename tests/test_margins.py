@@ -14,23 +14,10 @@ from scipy.integrate import quad_vec
 from scipy.linalg import expm
 from scipy.optimize import brentq
 
-from controller.analysis.margins import (
-    analyse_fine_stage,
-    coupled_margins,
-    coupled_state_space,
-    discretize_with_delay,
-    loop_margins,
-    mimo_stability,
-    nominal_loops,
-    nominal_margins,
-)
+from controller.analysis.margins import discretize_with_delay, loop_margins
+from controller.rigs.fine_stage.analysis import analyse_fine_stage, coupled_margins, coupled_state_space, mimo_stability, nominal_loops, nominal_margins
 from controller.laws.pid import PidGains, default_pole_set, design_pid_by_pole_placement, discretize_pid
-from controller.models.fine_stage import (
-    FineStageModelParams,
-    frequency_response,
-    nominal_theta_plant,
-    nominal_x_plant,
-)
+from controller.rigs.fine_stage.model import FineStageModelParams, frequency_response, nominal_theta_plant, nominal_x_plant
 
 ROOT = Path(__file__).resolve().parents[1]
 PLANT_TOML = ROOT / "rigs" / "fine_stage" / "plant.toml"

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from controller.models.fine_stage import FineStageModelParams, frequency_response
+from controller.rigs.fine_stage.model import FineStageModelParams, frequency_response
 from emulator.rigs.fine_stage.physics import FineStagePhysicsParams, FineStagePlant
 from emulator.physics.integrator import ExponentialIntegrator
 

@@ -20,7 +20,7 @@ from controller.laws.pid import (
     design_pid_by_pole_placement,
     discretize_pid,
 )
-from controller.models.fine_stage import FineStageModelParams, nominal_theta_plant, nominal_x_plant
+from controller.rigs.fine_stage.model import FineStageModelParams, nominal_theta_plant, nominal_x_plant
 
 ROOT = Path(__file__).resolve().parents[1]
 PLANT_TOML = ROOT / "rigs" / "fine_stage" / "plant.toml"

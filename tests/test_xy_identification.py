@@ -20,15 +20,10 @@ import pytest
 from canwire.config import ConfigError
 from controller import identify_cli
 from controller.analysis.margins import discretize_with_delay
-from controller.contouring.config import load_xy_controller_config
-from controller.contouring.identification import (
-    EXCITE,
-    experiment_from_trace,
-    load_axis_identification_config,
-    positions_from_increments,
-)
+from controller.rigs.xy_table.config import load_xy_controller_config
+from controller.rigs.xy_table.identification import EXCITE, experiment_from_trace, load_axis_identification_config, positions_from_increments
 from controller.fidelity import compare, fidelity_case
-from controller.fidelity.xy_table import INPUTS, OUTPUTS, axis_state_space
+from controller.rigs.xy_table.fidelity import axis_state_space, INPUTS, OUTPUTS
 from controller.identification.estimate import FrequencyResponse, estimate_frequency_response
 from controller.loop import Trace
 from daemons import ROOT, env
@@ -152,7 +147,7 @@ def test_bad_config_fails_with_one_line_naming_the_key(tmp_path, body, message):
 @pytest.mark.parametrize(
     ("body", "args", "message"),
     [
-        ("", ["--L-fx", "0.0"], "--L-fx and --closed-loop are for the fine stage"),
+        ("", ["--L-fx", "0.0"], "--L-fx for the fine stage (paper 000), this is the XY table"),
         ('rig = "gantry"\n', [], "rig: must be one of fine_stage, xy_table"),
         ('[identification]\nfidelity = "fine_stage"\n', [], "fidelity model 'fine_stage' is of another rig"),
     ],

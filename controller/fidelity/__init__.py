@@ -3,8 +3,8 @@
 A rig registers a `FidelityCase` factory under a name: given the controller config and the
 operating point (for the fine stage, L_fx), it returns the model's frequency response as the
 sampled loop sees it (zero-order hold and loop delay included) and the tolerance it must meet.
-`compare` is the same for every rig. Each rig's module calls `register`: the fine stage
-(paper 000, eqs (15)-(19)) and the XY table (paper 003, K/(s(tau s + 1)) per axis while it slides).
+`compare` is the same for every rig. Each rig's `fidelity` module (controller/rigs/<rig>/fidelity.py)
+calls `register` when the rig's package is imported.
 """
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ def register(name: str, factory: CaseFactory, config_type: type[BusMap]) -> None
 
 
 def _load_builtin() -> None:
-    from controller.fidelity import fine_stage, xy_table  # noqa: F401  (each rig's module registers itself)
+    import controller.rigs  # noqa: F401  (each rig's package registers its model on import)
 
 
 def fidelity_case(name: str, config: BusMap, operating_point: float) -> FidelityCase:

@@ -1,20 +1,14 @@
-"""The identification experiment's config: an [identification] table beside the controller's rig config."""
+"""What every rig's identification config shares: the excitation plan of an [identification] table."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from canwire.config import ConfigError, Section, load_toml
-from controller.config import ControllerConfig
+from canwire.config import ConfigError, Section
 from controller.identification.excitation import Multisine, SteppedSine, log_frequency_grid
-
-INPUTS = ("f_x", "tau_y")  # the plant inputs of G(s): total x force, pitch torque
-OUTPUTS = ("x_m", "theta_y")
-
 
 EXCITATIONS = ("multisine", "stepped_sine")
 
@@ -68,15 +62,6 @@ class ExcitationPlan:
         return phase
 
 
-@dataclass(frozen=True)
-class IdentificationConfig(ExcitationPlan):
-    """The fine stage's: its operating points L_fx, open or closed loop."""
-
-    closed_loop: bool  # excite around the stabilising PIDs (indirect method) or open loop
-    L_fx: tuple[float, ...]  # virtual actuation points to identify
-    fidelity: str  # the registered model to compare with (controller/fidelity)
-
-
 def load_excitation_plan(s: Section, period_s: float, inputs: tuple[str, ...], overrides: dict) -> dict:
     """The ExcitationPlan fields of an [identification] table; overrides: periods, settle_periods."""
     multisine_period = s.positive("multisine_period_s")
@@ -88,8 +73,8 @@ def load_excitation_plan(s: Section, period_s: float, inputs: tuple[str, ...], o
     fields = dict(
         kind=s.choice("excitation", EXCITATIONS, EXCITATIONS[0]),
         multisine_period_s=multisine_period,
-        settle_periods=_override(overrides, "settle_periods", lambda: s.positive("settle_periods", int)),
-        periods=_override(overrides, "periods", lambda: s.positive("periods", int)),
+        settle_periods=override(overrides, "settle_periods", lambda: s.positive("settle_periods", int)),
+        periods=override(overrides, "periods", lambda: s.positive("periods", int)),
         freqs_hz=log_frequency_grid(s.positive("f_min_hz"), f_max, s.positive("lines_per_decade", int), 1.0 / multisine_period),
         amplitudes={name: s.section("amplitude").positive(name) for name in inputs},
     )
@@ -100,39 +85,8 @@ def load_excitation_plan(s: Section, period_s: float, inputs: tuple[str, ...], o
     return fields
 
 
-def load_identification_config(path: str | Path, controller: ControllerConfig, **overrides: object) -> IdentificationConfig:
-    """Read [identification]; overrides (periods, settle_periods, L_fx, closed_loop) replace keys."""
-    s = load_toml(path).section("identification")
-    config = IdentificationConfig(
-        **load_excitation_plan(s, controller.timing.period_s, INPUTS, overrides),
-        closed_loop=_override(overrides, "closed_loop", lambda: s.get("closed_loop", bool)),
-        L_fx=tuple(_override(overrides, "L_fx", lambda: _float_list(s, "L_fx"))),
-        fidelity=s.get("fidelity", str),
-    )
-    _check_limits(s, config, controller)
-    return config
-
-
-def _override(overrides: dict, key: str, read):
+def override(overrides: dict, key: str, read):
     value = overrides.get(key)
     return read() if value is None else value
 
 
-def _float_list(s: Section, key: str) -> list[float]:
-    values = s.get(key, list)
-    if not values or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
-        raise s.error(key, f"expected a non-empty list of numbers, got {values!r}")
-    return [float(v) for v in values]
-
-
-def _check_limits(s: Section, config: IdentificationConfig, controller: ControllerConfig) -> None:
-    """The multisine's peak must fit the command limits, or the drives clip and the estimate lies."""
-    period = controller.timing.period_s
-    limits = {"f_x": controller.loop_x.limit, "tau_y": controller.loop_theta.limit}
-    for name in INPUTS:
-        peak = config.excitation(name).peak(period)
-        if peak > limits[name]:
-            raise s.error(
-                f"amplitude.{name}",
-                f"{config.kind.replace('_', ' ')} peak {peak:.4g} over {config.freqs_hz.size} lines exceeds the command limit {limits[name]}",
-            )

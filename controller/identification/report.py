@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
+from canwire.pacing import Pacing
+from controller.bus_io import ControllerBus
+from controller.config import BusMap
 from controller.fidelity import FidelityCase, compare
+from controller.identification.config import ExcitationPlan
 from controller.identification.estimate import FrequencyResponse
+from controller.identification.run import Identified
 from controller.results import write_columns_csv
+
+METHOD = {"multisine": "multisine (Schroeder phases)", "stepped_sine": "stepped sine, one line per dwell"}
 
 
 def pair_name(output: str, input_: str) -> str:
@@ -57,3 +65,25 @@ def write_csv(entry: dict, path: str | Path) -> None:
         tag = pair.replace("/", "_per_")
         columns += [(f"{tag}_{key}", data[key]) for key in ("mag_db", "phase_deg", "coherence", "model_mag_db", "model_phase_deg")]
     write_columns_csv(columns, path)
+
+
+def common_report(
+    config: BusMap, ident: ExcitationPlan, pacing: Pacing, identified: list[Identified], cbus: ControllerBus
+) -> dict:
+    """What every rig's identification report holds beside its own fidelity verdicts."""
+    return {
+        "pacing": pacing.value,
+        "period_s": config.timing.period_s,
+        "model_loop_delay_s": config.timing.analysis_loop_delay_s,
+        "excitation": ident.kind,
+        "method": f"{METHOD[ident.kind]}, Welch csd/coherence per segment, G = T_ye T_ue^-1",
+        "amplitudes_per_line": ident.amplitudes,
+        "periods": {"settle": ident.settle_periods, "analysed": ident.periods, "length_s": ident.multisine_period_s},
+        "frames": cbus.codec.stats.as_dict(),
+        "incomplete_feedback_cycles": sum(r.timing.incomplete_feedback for item in identified for r in item.runs),
+    }
+
+
+def with_model_delay(config: BusMap, delay_s: float | None) -> BusMap:
+    """The config with the model's loop delay replaced (--model-delay), or as it is."""
+    return config if delay_s is None else replace(config, timing=replace(config.timing, analysis_loop_delay_s=delay_s))

@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.analysis.margins import coupled_state_space
-from controller.config import ControllerConfig
+from controller.rigs.fine_stage.analysis import coupled_state_space
+from controller.rigs.fine_stage.config import ControllerConfig
 from controller.fidelity import FidelityCase, Tolerance, register, sampled_state_space_response
-from controller.identification.config import INPUTS, OUTPUTS
-from controller.models.fine_stage import FineStageModelParams
+from controller.rigs.fine_stage.identification import INPUTS, OUTPUTS
+from controller.rigs.fine_stage.model import FineStageModelParams
 
 TOLERANCE = Tolerance(max_db=1.0, max_deg=5.0, f_min_hz=1.0, f_max_hz=100.0)
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.contouring.config import AXES, XYControllerConfig
+from controller.rigs.xy_table.config import AXES, XYControllerConfig
 from controller.fidelity import FidelityCase, Tolerance, register, sampled_state_space_response
 
 # CHOSEN (no paper tolerance for this rig): the fine stage's 1 dB and 5 degrees, over 1-20 Hz:

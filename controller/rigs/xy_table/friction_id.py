@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.contouring.config import AXES
+from controller.rigs.xy_table.config import AXES
 
 MOTION_COUNTS = 2  # the encoder must move this many counts from rest: motion, not noise
 

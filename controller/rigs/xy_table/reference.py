@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from typing import Callable
 
-from controller.contouring.config import ContourScenario
+from controller.rigs.xy_table.config import ContourScenario
 from controller.laws.cross_coupling import contour_point
 
 ANGLE, RADIUS = "tangent_angle_rad", "radius_of_curvature_m"

@@ -19,10 +19,10 @@ from canwire.daemon import (
     EXIT_OK, EXIT_RUN_FAILED, StopFlag, add_bus_arguments, fail, load_then_open_bus, setup_logging, write_json,
 )
 from controller.bus_io import ControllerBus
-from controller.contouring.config import XYControllerConfig, load_xy_controller_config
-from controller.contouring.law import ContouringLaw
-from controller.contouring.metrics import contour_error, contour_metrics
-from controller.contouring.reference import circle_reference
+from controller.rigs.xy_table.config import load_xy_controller_config, XYControllerConfig
+from controller.rigs.xy_table.law import ContouringLaw
+from controller.rigs.xy_table.metrics import contour_error, contour_metrics
+from controller.rigs.xy_table.reference import circle_reference
 from controller.loop import ControlLoop, Outcome, Pacing, RunResult
 from controller.results import common_results, write_trace_csv
 
@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.trace:
             write_trace_csv(run.trace, args.trace)
         if args.plot and "metrics" in results:
-            from controller.contouring.plot import plot_contour_error  # matplotlib only when a plot is asked for
+            from controller.rigs.xy_table.plot import plot_contour_error
 
             plot_contour_error(results, args.plot)
         if args.json:

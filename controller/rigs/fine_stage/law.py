@@ -10,11 +10,11 @@ from __future__ import annotations
 
 from typing import Callable
 
-from controller.analysis.margins import analyse_fine_stage
-from controller.config import ControllerConfig, LoopConfig, StepScenario
+from controller.rigs.fine_stage.analysis import analyse_fine_stage
+from controller.rigs.fine_stage.config import ControllerConfig, LoopConfig, StepScenario
 from controller.laws.decoupling import Decoupler, thrust_ratio
 from controller.laws.pid import DiscretePid, PidGains, bandwidth_poles, design_pid_by_pole_placement
-from controller.models.fine_stage import nominal_theta_plant, nominal_x_plant
+from controller.rigs.fine_stage.model import nominal_theta_plant, nominal_x_plant
 
 
 class FineStageLaw:

@@ -12,6 +12,7 @@ shared joint input-output estimator, and G = G_increment / (1 - z^-1) exactly, a
 
 from __future__ import annotations
 
+import argparse
 import logging
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -20,15 +21,19 @@ from typing import Callable
 import numpy as np
 
 from canwire.config import Section, load_toml
+from canwire.daemon import write_json
 from canwire.pacing import Pacing
 from controller.bus_io import ControllerBus
-from controller.contouring.config import AXES, XYControllerConfig, signal_scale
-from controller.fidelity.xy_table import INPUTS, OUTPUTS
+from controller.fidelity import fidelity_case
 from controller.identification.config import ExcitationPlan, load_excitation_plan
 from controller.identification.estimate import Experiment, FrequencyResponse, estimate_over_windows, fill_gaps
 from controller.identification.excitation import Multisine, SteppedSine
+from controller.identification.report import common_report, summary, with_model_delay, write_csv
 from controller.identification.run import Identified, IdentificationFailed, progress_logger
 from controller.loop import ControlLoop, Outcome, Trace
+from controller.rig import Identification, StopRequested
+from controller.rigs.xy_table.config import AXES, XYControllerConfig, load_xy_controller_config, signal_scale
+from controller.rigs.xy_table.fidelity import INPUTS, OUTPUTS
 
 log = logging.getLogger("canrig.identify")
 
@@ -151,3 +156,59 @@ def positions_from_increments(increments: FrequencyResponse, period_s: float) ->
     """Y = (Y[k] - Y[k-1]) / (1 - z^-1): exact for sampled sequences, no approximation of s."""
     z = np.exp(2j * np.pi * increments.freqs_hz * period_s)
     return replace(increments, G=increments.G / (1.0 - 1.0 / z)[:, None, None])
+
+
+# ---- the rig's hooks for canrig-identify-controller ----------------------------------------
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> tuple[str, ...]:
+    return ()  # the XY table's experiment is all in its identify.toml
+
+
+def load(args: argparse.Namespace) -> tuple[XYControllerConfig, AxisIdentificationConfig]:
+    config = with_model_delay(load_xy_controller_config(args.config, period_s=args.period), args.model_delay)
+    ident = load_axis_identification_config(args.config, config, periods=args.periods, settle_periods=args.settle_periods)
+    fidelity_case(ident.fidelity, config, 0.0)
+    return config, ident
+
+
+def describe(config: XYControllerConfig, ident: AxisIdentificationConfig) -> str:
+    travel = ", ".join(f"{axis} {1e3 * metres:.0f} mm" for axis, metres in ident.travel_m(config).items())
+    return f"each axis slides in its experiment: {travel}"
+
+
+def run_all(
+    config: XYControllerConfig, ident: AxisIdentificationConfig, bus: ControllerBus, pacing: Pacing,
+    should_stop: StopRequested,
+) -> list[Identified]:
+    return [identify_axes(config, ident, bus, pacing, should_stop=should_stop)]
+
+
+def write_outputs(
+    args: argparse.Namespace, config: XYControllerConfig, ident: AxisIdentificationConfig, pacing: Pacing,
+    identified: list[Identified], cbus: ControllerBus,
+) -> dict:
+    """One CSV and one Bode plot of both axes."""
+    out = Path(args.out)
+    (item,) = identified
+    case = fidelity_case(ident.fidelity, config, item.operating_point)
+    entry = summary(item.response, case, item.gaps_filled, bias_pwm=ident.bias)
+    write_csv(entry, out / "frf_axes.csv")
+    if not args.no_plots:
+        from controller.identification.plot import plot_bode  # matplotlib only when plots are asked for
+
+        bias = ", ".join(f"{drive} {value:g}" for drive, value in ident.bias.items())
+        plot_bode(entry, case, f"XY table axes through the bus, sliding at bias {bias} PWM# ({pacing.value})",
+                  out / "bode_axes.png")
+    report = {
+        **common_report(config, ident, pacing, identified, cbus),
+        "bias_pwm": ident.bias,
+        "travel_m": ident.travel_m(config),
+        "fidelity": entry["fidelity"],
+        "passed": entry["fidelity"]["passed"],
+    }
+    write_json(out / "identification.json", {**report, "runs": [entry]})
+    return report
+
+
+IDENTIFICATION = Identification(add_arguments, load, describe, run_all, write_outputs)

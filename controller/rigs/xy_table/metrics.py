@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.contouring.config import ContourScenario
-from controller.contouring.reference import circle_centre
+from controller.rigs.xy_table.config import ContourScenario
+from controller.rigs.xy_table.reference import circle_centre
 
 
 def contour_error(x: np.ndarray, y: np.ndarray, scenario: ContourScenario) -> np.ndarray:

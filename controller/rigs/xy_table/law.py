@@ -11,8 +11,8 @@ mismatch is the contour error cross-coupling is there to cut.
 
 from __future__ import annotations
 
-from controller.contouring.config import AXES, XYControllerConfig
-from controller.contouring.reference import ANGLE, RADIUS
+from controller.rigs.xy_table.config import AXES, XYControllerConfig
+from controller.rigs.xy_table.reference import ANGLE, RADIUS
 from controller.laws.cross_coupling import ContourPoint, CrossCouplingController
 from controller.laws.friction_compensation import friction_feedforward
 from controller.laws.velocity import BackwardDifference

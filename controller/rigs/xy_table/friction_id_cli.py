@@ -19,8 +19,8 @@ from canwire.daemon import (
     EXIT_OK, EXIT_RUN_FAILED, StopFlag, add_bus_arguments, fail, load_then_open_bus, setup_logging, write_json,
 )
 from controller.bus_io import ControllerBus
-from controller.contouring.config import AXES, XYControllerConfig, load_xy_controller_config, signal_scale
-from controller.contouring.friction_id import BreakAwayThenSteps, FrictionExperiment, identify_from_trace
+from controller.rigs.xy_table.config import AXES, load_xy_controller_config, signal_scale, XYControllerConfig
+from controller.rigs.xy_table.friction_id import BreakAwayThenSteps, FrictionExperiment, identify_from_trace
 from controller.loop import ControlLoop, Outcome, Pacing
 
 PROGRAM = "canrig-friction-id-controller"

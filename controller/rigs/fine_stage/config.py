@@ -1,0 +1,99 @@
+"""The fine stage's controller config: the bus map plus its design model, decoupling, loops and step."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from canwire.config import Section, load_toml, parameters_named_by
+from controller.config import BusMap, bus_map_fields, check_bus_map_against_dbc
+from controller.laws.pid import DEFAULT_POLE_PATTERNS
+from controller.rigs.fine_stage.model import FineStageModelParams
+
+ACTUATOR_ROLES = ("f_x1", "f_x2", "tau_y")
+SENSOR_ROLES = ("x_m", "theta_y")
+DECOUPLING_MODES = ("thrust_distribution", "precompensator")
+
+
+@dataclass(frozen=True)
+class Actuation:
+    L_fx1: float
+    L_fx2: float
+    decoupling: str
+    L_fx: float
+    precompensator_physical_L_fx: float
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    bandwidth_hz: float
+    limit: float
+    damping: float  # of the dominant closed-loop pole pair at 2 pi bandwidth_hz
+    real_pole_ratio: float  # the double real pole sits at this multiple of 2 pi bandwidth_hz
+
+
+@dataclass(frozen=True)
+class StepScenario:
+    step_m: float
+    step_at_s: float
+    duration_s: float
+    x_settle_band: float
+    theta_settle_band_rad: float
+
+
+@dataclass(frozen=True)
+class ControllerConfig(BusMap):
+    """The fine stage's controller: the bus map plus its design model, decoupling and loops."""
+
+    model: FineStageModelParams
+    actuation: Actuation
+    loop_x: LoopConfig
+    loop_theta: LoopConfig
+
+
+def load_controller_config(path: str | Path, **overrides: float | str) -> ControllerConfig:
+    """Read and check the config; overrides replace actuation/timing keys (e.g. L_fx, period_s)."""
+    top = load_toml(path)
+    config = ControllerConfig(
+        **bus_map_fields(top, ACTUATOR_ROLES, SENSOR_ROLES, overrides),
+        scenario=_scenario(top.section("scenario"), overrides),
+        model=parameters_named_by(top, "plant", FineStageModelParams.from_mapping),
+        actuation=_actuation(top.section("actuation"), overrides),
+        loop_x=_loop(top.section("loops").section("x"), "x"),
+        loop_theta=_loop(top.section("loops").section("theta_y"), "theta"),
+    )
+    limits = {"f_x1": config.loop_x.limit, "f_x2": config.loop_x.limit, "tau_y": config.loop_theta.limit}
+    check_bus_map_against_dbc(config, top, limits)
+    return config
+
+
+def _actuation(s: Section, overrides: dict) -> Actuation:
+    return Actuation(
+        L_fx1=s.get("L_fx1", float),
+        L_fx2=s.get("L_fx2", float),
+        decoupling=str(overrides.get("decoupling") or s.choice("decoupling", DECOUPLING_MODES)),
+        L_fx=float(overrides["L_fx"]) if overrides.get("L_fx") is not None else s.get("L_fx", float),
+        precompensator_physical_L_fx=s.get("precompensator_physical_L_fx", float),
+    )
+
+
+def _loop(s: Section, name: str) -> LoopConfig:
+    damping, ratio = DEFAULT_POLE_PATTERNS[name]
+    return LoopConfig(
+        bandwidth_hz=s.positive("bandwidth_hz"),
+        limit=s.positive("limit"),
+        damping=s.positive("damping", float, damping),
+        real_pole_ratio=s.positive("real_pole_ratio", float, ratio),
+    )
+
+
+def _scenario(s: Section, overrides: dict) -> StepScenario:
+    return StepScenario(
+        step_m=s.get("step_m", float),
+        step_at_s=s.get("step_at_s", float),
+        duration_s=float(overrides.get("duration_s") or s.positive("duration_s")),
+        x_settle_band=s.positive("x_settle_band"),
+        theta_settle_band_rad=s.positive("theta_settle_band_rad"),
+    )
+
+
