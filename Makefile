@@ -15,31 +15,39 @@ BIN := $(VENV)/bin
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 
-install: $(BIN)/python
-	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test]'
+# Installed once, and again only when pyproject.toml changes; `make install` forces it.
+STAMP := $(VENV)/.installed
+PIP := $(BIN)/pip -qq --disable-pip-version-check
 
-run: install
-	$(BIN)/canrig-step --out results
+$(STAMP): pyproject.toml | $(BIN)/python
+	$(PIP) install -e '.[test]'
+	touch $@
 
-identify: install
-	$(BIN)/canrig-identify --out results/identify --check
+install: | $(BIN)/python
+	rm -f $(STAMP)
+	$(MAKE) --no-print-directory $(STAMP)
 
-identify-xy: install
-	$(BIN)/canrig-identify --emulator-config rigs/xy_table/emulator.toml --config rigs/xy_table/identify.toml --out results/identify_xy --check
+run: $(STAMP)
+	$(BIN)/canrig run step --out results
 
-contour: install
-	$(BIN)/canrig-contour --out results/contour
+identify: $(STAMP)
+	$(BIN)/canrig run identify --out results/identify --check
 
-friction-id: install
-	$(BIN)/canrig-friction-id --out results/friction_id
+identify-xy: $(STAMP)
+	$(BIN)/canrig run identify --emulator-config rigs/xy_table/emulator.toml --config rigs/xy_table/identify.toml --out results/identify_xy --check
 
-test: install
+contour: $(STAMP)
+	$(BIN)/canrig run contour --out results/contour
+
+friction-id: $(STAMP)
+	$(BIN)/canrig run friction-id --out results/friction_id
+
+test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 # In the VM Python runs 15-35x slower: the suite takes about 10 min there; the timeout bounds a hang.
-test-vcan: install
+test-vcan: $(STAMP)
 	scripts/with-vcan --timeout 1800 --env CANRIG_REQUIRE_VCAN=1 -- $(BIN)/python -m pytest -q -rs -m vcan --basetemp=results/vcan-tmp --junitxml=results/vcan-junit.xml
 
-benchmark: install
-	$(BIN)/python benchmarks/loop_benchmark.py
+benchmark: $(STAMP)
+	$(BIN)/canrig benchmark

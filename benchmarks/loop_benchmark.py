@@ -46,7 +46,7 @@ PING_TIMEOUT_S = 1.0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="loop_benchmark", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="canrig benchmark", description=__doc__.splitlines()[0])
     parser.add_argument("--period", type=float, default=0.001, help="control period in s (default 0.001)")
     parser.add_argument("--realtime-seconds", type=float, default=10.0, help="realtime scenario length, s (default 10)")
     parser.add_argument("--lockstep-seconds", type=float, default=3.0, help="lockstep scenario length, simulated s (default 3)")

@@ -15,7 +15,7 @@ from canwire.config import ConfigError
 from canwire.daemon import EXIT_BAD_CONFIG, fail
 from controller.rigs import DEFAULT_RIG, RIGS, config_rig
 
-PROGRAM = "canrig-controller"
+PROGRAM = "canrig controller"
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -33,7 +33,7 @@ from controller.loop import Pacing
 from controller.rig import ControllerRig
 from controller.rigs import RIGS, config_rig
 
-PROGRAM = "canrig-identify-controller"
+PROGRAM = "canrig identify"
 log = logging.getLogger("canrig.identify")
 
 

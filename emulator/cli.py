@@ -10,7 +10,7 @@ from canwire.daemon import EXIT_OK, StopFlag, add_bus_arguments, load_then_open_
 from emulator.config import load_emulator_config
 from emulator.service import EmulatorService, Pacing
 
-PROGRAM = "canrig-emulator"
+PROGRAM = "canrig emulator"
 log = logging.getLogger("canrig.emulator")
 
 

@@ -51,7 +51,7 @@ def configurations() -> list[Configuration]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="canrig-contour", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="canrig run contour", description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="results/contour", help="directory for the table, plots and logs")
     parser.add_argument("--feedrates", type=float, nargs="+", default=list(FEEDRATES_M_MIN), help="m/min")
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))

@@ -13,7 +13,7 @@ RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "xy_table"
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="canrig-friction-id", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="canrig run friction-id", description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="results/friction_id", help="directory for the results and logs")
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
     parser.add_argument("--controller-config", default=str(RIG_DIR / "controller.toml"))

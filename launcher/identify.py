@@ -18,7 +18,7 @@ from launcher.step import EMULATOR_STOP_TIMEOUT_S, RIG_DIR, _env, wait_until_rea
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="canrig-identify", description=__doc__.splitlines()[0],
+    parser = argparse.ArgumentParser(prog="canrig run identify", description=__doc__.splitlines()[0],
                                      epilog="Other options go to canrig-identify-controller (see its --help).")
     parser.add_argument("--out", default="results/identify", help="directory for data, plots and logs")
     parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep")

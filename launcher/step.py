@@ -27,7 +27,7 @@ EMULATOR_READY = "emulating"  # the emulator's log line once its bus is open
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="canrig-step", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="canrig run step", description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="results", help="directory for results, plots and logs")
     parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep")
     parser.add_argument("--L-fx", dest="L_fx", type=float, nargs="+", default=list(PAPER_L_FX))

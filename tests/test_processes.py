@@ -264,7 +264,7 @@ def test_bad_config_fails_at_start_with_one_line(tmp_path, daemon):
                           env=env(), cwd=tmp_path, timeout=60)
     assert done.returncode == 2
     lines = done.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith(f"canrig-{daemon}: error:") and "NO_SUCH_SYNC" in lines[0]
+    assert len(lines) == 1 and lines[0].startswith(f"canrig {daemon}: error:") and "NO_SUCH_SYNC" in lines[0]
 
 
 @pytest.mark.parametrize("daemon", ["emulator", "controller"])

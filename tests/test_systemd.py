@@ -119,7 +119,7 @@ def unit_command(unit: str, rig: str, state_dir: Path, bus: UdpBus) -> list[str]
 
 
 @pytest.mark.processes
-@pytest.mark.parametrize(("rig", "controller"), [("fine_stage", "canrig-controller"), ("xy_table", "canrig-contour-controller")])
+@pytest.mark.parametrize(("rig", "controller"), [("fine_stage", "canrig controller"), ("xy_table", "canrig controller")])
 def test_the_controller_unit_runs_each_rigs_controller(tmp_path, rig, controller):
     bus = UdpBus.fresh()
     emulator = start_emulator(bus, tmp_path, rig)

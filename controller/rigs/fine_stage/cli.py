@@ -28,7 +28,7 @@ from controller.rigs.fine_stage.config import DECOUPLING_MODES, ControllerConfig
 from controller.rigs.fine_stage.law import FineStageLaw, build_fine_stage_law, step_reference
 from controller.rigs.fine_stage.results import build_results
 
-PROGRAM = "canrig-controller"
+PROGRAM = "canrig controller"
 log = logging.getLogger("canrig.controller")
 SUCCESSFUL = (Outcome.COMPLETED, Outcome.STOPPED)
 

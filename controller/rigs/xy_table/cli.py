@@ -26,7 +26,7 @@ from controller.rigs.xy_table.reference import circle_reference
 from controller.loop import ControlLoop, Outcome, Pacing, RunResult
 from controller.results import common_results, write_trace_csv
 
-PROGRAM = "canrig-contour-controller"
+PROGRAM = "canrig controller"
 log = logging.getLogger("canrig.contour")
 SUCCESSFUL = (Outcome.COMPLETED, Outcome.STOPPED)
 

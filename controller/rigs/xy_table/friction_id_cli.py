@@ -23,7 +23,7 @@ from controller.rigs.xy_table.config import AXES, load_xy_controller_config, sig
 from controller.rigs.xy_table.friction_id import BreakAwayThenSteps, FrictionExperiment, identify_from_trace
 from controller.loop import ControlLoop, Outcome, Pacing
 
-PROGRAM = "canrig-friction-id-controller"
+PROGRAM = "python -m controller.rigs.xy_table.friction_id_cli"
 log = logging.getLogger("canrig.friction_id")
 
 

@@ -1,0 +1,88 @@
+"""canrig: a CAN-bus hardware-in-the-loop emulator for precision motion control.
+
+One command in the style of git and cantools: `canrig <command> [options]`, and
+`canrig <command> --help` for each. The daemons are the two sides of the bus (`python -m
+emulator` and `python -m controller` are the same programs); `canrig run <job>` starts both as
+processes on a bus of their own and runs a job. This module imports neither side until a
+command needs it.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from dataclasses import dataclass
+from typing import Callable
+
+PROGRAM = "canrig"
+
+
+@dataclass(frozen=True)
+class Command:
+    module: str  # its `main(argv) -> int`
+    summary: str
+
+
+COMMANDS: dict[str, Command] = {
+    "emulator": Command("emulator.cli", "the emulator daemon: a rig's drives and sensors as CAN nodes (the rig named by --config)"),
+    "controller": Command("controller.cli", "the controller daemon of the rig its --config names"),
+    "identify": Command("controller.identify_cli", "the controller side of a frequency-response identification through the bus (any rig)"),
+    "run": Command("launcher.cli", "start an emulator and a controller as two processes and run a job (canrig run --help)"),
+    "benchmark": Command("benchmarks.loop_benchmark", "the realtime loop benchmark, with its baselines measured in the same run"),
+    "rigs": Command("launcher.cli", "list the rigs both sides know and their config folders"),
+}
+
+JOBS: dict[str, Command] = {
+    "step": Command("launcher.step", "fine stage: the 100 um step at each virtual actuation point L_fx, metrics and plots"),
+    "contour": Command("launcher.contour", "XY table: the circle with each controller configuration, the performance table"),
+    "identify": Command("launcher.identify", "any rig: identify the frequency response through the bus and check it against the model"),
+    "friction-id": Command("launcher.friction_id", "XY table: stiction and Coulomb friction per axis and direction"),
+}
+
+
+def usage(title: str, entries: dict[str, Command], prefix: str) -> str:
+    width = max(len(name) for name in entries)
+    lines = [f"usage: {prefix} <{'|'.join(entries)}> [options]", "", title, ""]
+    lines += [f"  {name:<{width}}  {entry.summary}" for name, entry in entries.items()]
+    lines += ["", f"`{prefix} <name> --help` shows the options of each."]
+    return "\n".join(lines)
+
+
+def dispatch(entries: dict[str, Command], argv: list[str], prefix: str, title: str) -> int:
+    if not argv or argv[0] in ("-h", "--help"):
+        print(usage(title, entries, prefix))
+        return 0 if argv else 2
+    name, rest = argv[0], argv[1:]
+    if name not in entries:
+        print(f"{prefix}: error: unknown command {name!r}; choose from {', '.join(entries)}", file=sys.stderr)
+        return 2
+    main: Callable[[list[str]], int] = getattr(importlib.import_module(entries[name].module), "main")
+    return main(rest)
+
+
+def run_job(argv: list[str]) -> int:
+    return dispatch(JOBS, argv, f"{PROGRAM} run", "Jobs (each starts its own emulator and controller):")
+
+
+def list_rigs(_argv: list[str]) -> int:
+    from controller.rigs import RIGS as CONTROLLER_RIGS  # both registries, for the listing only
+    from emulator.rigs import RIGS as EMULATOR_RIGS
+
+    for name in sorted(set(CONTROLLER_RIGS) | set(EMULATOR_RIGS)):
+        title = CONTROLLER_RIGS[name].title if name in CONTROLLER_RIGS else name
+        sides = [side for side, rigs in (("emulator", EMULATOR_RIGS), ("controller", CONTROLLER_RIGS)) if name in rigs]
+        print(f"{name:<12} {title}; {' and '.join(sides)}; configs in rigs/{name}/")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "run":
+        return run_job(argv[1:])
+    if argv and argv[0] == "rigs":
+        return list_rigs(argv[1:])
+    return dispatch(COMMANDS, argv, PROGRAM, __doc__.splitlines()[0] + "\n\nCommands:")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,53 @@
+"""The one `canrig` command: its commands and jobs, each reachable with its own --help, as a user types them."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from launcher.cli import COMMANDS, JOBS
+
+CANRIG = Path(sys.executable).parent / "canrig"
+
+
+def canrig(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([str(CANRIG), *args], capture_output=True, text=True, timeout=120)
+
+
+def test_help_lists_every_command():
+    done = canrig("--help")
+    assert done.returncode == 0, done.stderr
+    for name in COMMANDS:
+        assert f"\n  {name} " in done.stdout, name
+
+
+def test_run_help_lists_every_job():
+    done = canrig("run", "--help")
+    assert done.returncode == 0, done.stderr
+    for name in JOBS:
+        assert f"\n  {name} " in done.stdout, name
+
+
+@pytest.mark.parametrize("args", [[c] for c in COMMANDS if c not in ("run", "rigs")] + [["run", j] for j in JOBS])
+def test_each_command_has_its_own_help_with_its_name(args):
+    done = canrig(*args, "--help")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith(f"usage: canrig {' '.join(args)} "), done.stdout[:80]
+
+
+def test_an_unknown_command_or_job_is_one_line_and_status_2():
+    for args in (["bogus"], ["run", "bogus"]):
+        done = canrig(*args)
+        assert done.returncode == 2
+        assert len(done.stderr.strip().splitlines()) == 1 and "unknown command 'bogus'" in done.stderr
+
+
+def test_rigs_lists_the_rigs_of_both_sides():
+    done = canrig("rigs")
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert [line.split()[0] for line in lines] == ["fine_stage", "xy_table"]
+    assert all("emulator and controller" in line for line in lines)
