@@ -5,12 +5,21 @@ SYNC the rig is advanced, sampled, and every node answers. Two pacings, the same
 - realtime: rig time is the wall clock since start; a command applies on arrival;
 - lockstep: each SYNC advances exactly one period; a command applies a configured delay
   after the SYNC it answers, so a run is deterministic.
+
+Answer first, integrate in idle time: a SYNC's answer needs the plant at the SYNC's instant,
+and most of the period's physics can be done before the SYNC comes, as long as no input can
+change in between. Inputs change only when a command applies, so after each answer and each
+command the plant is integrated ahead to the `_safe_horizon`: the earliest instant a command
+not yet received could apply (lockstep: the SYNC's time plus the command delay; once every
+drive's command is in, or when the delay is a whole period or more, the next SYNC's time), or
+in realtime, once every drive's command is in, a little before the next SYNC is due. This is
+exact: the same ticks with the same inputs, only computed earlier. A realtime SYNC that comes
+before the plant's time (after a late one) is sampled at the plant's time and counted.
 """
 
 from __future__ import annotations
 
 import logging
-import statistics
 import time
 from typing import Callable
 
@@ -27,6 +36,10 @@ log = logging.getLogger("canrig.emulator")
 
 NMT_BOOT_UP = 0
 NMT_OPERATIONAL = 5
+# Realtime: integrate ahead to this fraction of a period after a SYNC, and only when that SYNC
+# came about one period after the previous one (a late SYNC may be followed by an early one).
+REALTIME_AHEAD_FRACTION = 0.7
+REALTIME_ON_TIME_TOLERANCE = 0.2  # of a period, either way
 
 
 class EmulatorService:
@@ -37,6 +50,7 @@ class EmulatorService:
         pacing: Pacing,
         clock: Callable[[], float] = time.monotonic,
         command_delay_s: float | None = None,
+        integrate_ahead: bool = True,
     ):
         self.config = config
         self.bus = bus
@@ -54,6 +68,10 @@ class EmulatorService:
         self._next_heartbeat_t = 0.0
         self.sync_count = 0
         self.command_delays_s: list[float] = []  # realtime: SYNC -> command arrival
+        self.integrate_ahead = integrate_ahead  # off only to show that it changes no result
+        self._commanded_since_sync: set[str] = set()
+        self._integrate_ahead_ok = False  # realtime: the last SYNC came on time
+        self.timing = LinkTiming()
 
     # ---- the loop ------------------------------------------------------------------
 
@@ -65,6 +83,7 @@ class EmulatorService:
                 self.handle(frame)
             if self.pacing is Pacing.REALTIME:
                 self._advance(self._wall_t())
+            self._advance(self._safe_horizon())
             self._heartbeat_if_due()
 
     def handle(self, frame: can.Message) -> None:
@@ -83,15 +102,26 @@ class EmulatorService:
     # ---- SYNC and commands ---------------------------------------------------------
 
     def _on_sync(self) -> None:
+        received = self.clock()
         self.sync_count += 1
         if self.pacing is Pacing.LOCKSTEP:
             t = self.sync_count * self.config.period_s
         else:
             t = self._wall_t()
-            self._last_sync_wall = t
+            self._note_realtime_sync(t)
         self._last_sync_t = t
+        self._commanded_since_sync.clear()
+        if self.rig.t > t + 1e-12:  # realtime only: integrated ahead past an early SYNC
+            self.timing.early_syncs += 1
+        self.timing.ticks_at_sync += max(self.rig.ticks_at(t) - self.rig.tick, 0)
         self._advance(t)
-        self._publish(self.rig.sample())
+        self._publish(self.rig.sample(), received)
+
+    def _note_realtime_sync(self, t: float) -> None:
+        period = self.config.period_s
+        interval = None if self._last_sync_wall is None else t - self._last_sync_wall
+        self._integrate_ahead_ok = interval is not None and abs(interval - period) <= REALTIME_ON_TIME_TOLERANCE * period
+        self._last_sync_wall = t
 
     def _on_command(self, rx: Rx) -> None:
         drive = self._drive_of_command[rx.name]
@@ -104,6 +134,21 @@ class EmulatorService:
         self.rig.schedule_command(
             t_apply, drive.name, int(rx.signals[drive.controlword_signal]), rx.signals[drive.setpoint_signal]
         )
+        self._commanded_since_sync.add(drive.name)
+
+    def _safe_horizon(self) -> float:
+        """How far the plant may be integrated now with nothing that can still change its inputs."""
+        if self._last_sync_t is None or not self.integrate_ahead:
+            return self.rig.t
+        period = self.config.period_s
+        all_commanded = len(self._commanded_since_sync) == len(self.config.drives)
+        if self.pacing is Pacing.LOCKSTEP:
+            if all_commanded or self.command_delay_s >= period:
+                return self._last_sync_t + period
+            return self._last_sync_t + self.command_delay_s
+        if all_commanded and self._integrate_ahead_ok:
+            return self._last_sync_t + REALTIME_AHEAD_FRACTION * period
+        return self.rig.t
 
     def _advance(self, t: float) -> None:
         for drive_name, emergency in self.rig.advance_to(t):
@@ -116,14 +161,16 @@ class EmulatorService:
 
     # ---- frames out ----------------------------------------------------------------
 
-    def _publish(self, sample: PlantSample) -> None:
+    def _publish(self, sample: PlantSample, received: float) -> None:
         """Every node's answer to one SYNC, encoded first and then sent as one burst."""
         values = sample.values
         frames = [self._counts_frame(s.message, s.signal, values[s.quantity]) for s in self.config.sensors]
         frames += [self._drive_feedback_frame(d) for d in self.config.drives]
         frames += [self._counts_frame(t.message, t.signal, values[t.quantity]) for t in self.config.truth]
+        first = self.clock()
         for frame in frames:
             self._transmit(frame)
+        self.timing.note(first - received, self.clock() - first)
 
     def _drive_feedback_frame(self, drive_config: DriveConfig) -> can.Message:
         drive = self.rig.drives[drive_config.name]
@@ -178,19 +225,46 @@ class EmulatorService:
     # ---- report --------------------------------------------------------------------
 
     def report(self) -> dict:
-        delays = sorted(self.command_delays_s)
         report = {
             "pacing": self.pacing.value,
             "sync_count": self.sync_count,
             "simulated_time_s": self.rig.t,
             "frames": self.codec.stats.as_dict(),
             "drive_states": {n: d.state.name for n, d in self.rig.drives.items()},
+            "links": self.timing.report(),
         }
-        if delays:
-            report["command_delay_after_sync_s"] = {
-                "p50": statistics.median(delays),
-                "p99": delays[int(0.99 * (len(delays) - 1))],
-                "max": delays[-1],
-                "count": len(delays),
-            }
+        if self.command_delays_s:
+            report["command_delay_after_sync_s"] = percentiles(self.command_delays_s)
+        return report
+
+
+def percentiles(values: list[float]) -> dict:
+    ordered = sorted(values)
+    return {
+        "p50": ordered[(len(ordered) - 1) // 2],
+        "p99": ordered[int(0.99 * (len(ordered) - 1))],
+        "max": ordered[-1],
+        "count": len(ordered),
+    }
+
+
+class LinkTiming:
+    """The emulator's links of a cycle's critical path, on its own clock: SYNC received to its
+    first answer sent (what it computes before answering), and the answers' burst."""
+
+    def __init__(self) -> None:
+        self.sync_to_first_answer_s: list[float] = []
+        self.burst_s: list[float] = []
+        self.early_syncs = 0  # realtime SYNCs that found the plant integrated past them
+        self.ticks_at_sync = 0  # physics ticks left to integrate when a SYNC came: on the critical path
+
+    def note(self, to_first: float, burst: float) -> None:
+        self.sync_to_first_answer_s.append(to_first)
+        self.burst_s.append(burst)
+
+    def report(self) -> dict:
+        report: dict = {"early_syncs": self.early_syncs, "ticks_integrated_at_sync": self.ticks_at_sync}
+        if self.burst_s:
+            report["sync_to_first_answer_s"] = percentiles(self.sync_to_first_answer_s)
+            report["burst_s"] = percentiles(self.burst_s)
         return report
