@@ -7,18 +7,32 @@ convention given in the rig config), so another vendor's DBC only needs other na
 
 A frame that fails any check is counted and returned as an `RxError`; it never comes
 back as signals, so it cannot reach a plant or a control law as if it were valid.
+
+Cost: a frame is on the real-time path of every cycle, so each message's layout is worked
+out once (`_Layout`) and a frame costs a few microseconds each way. Bits are still packed
+by cantools' own compiled bitstruct formats (`create_encode_decode_formats`, the C
+extension `bitstruct.c`) from cantools' signals and conversions; what is precomputed is
+everything `Message.encode(strict=True)` and `Message.decode` rebuild per call: the signal
+order, the range limits with cantools' tolerance, which ranges can be exceeded at all, the
+CRC field's place, and a CRC correction table so a receiver needs one CRC pass over the
+frame as received. Multiplexed and container messages take cantools' general path.
 """
 
 from __future__ import annotations
 
 import enum
+import math
+import operator
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Iterable, Mapping
 
 import can
 import cantools
+from cantools.database import EncodeError
 from cantools.database.can import Message
+from cantools.database.conversion import IdentityConversion
+from cantools.database.utils import create_encode_decode_formats
 
 from canwire.crc8 import crc8_sae_j1850
 
@@ -39,9 +53,13 @@ class RxError(enum.Enum):
     OUT_OF_RANGE = "out_of_range"
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Rx:
-    """A frame that passed every check: its message name and signals in DBC units."""
+    """A frame that passed every check: its message name and signals in DBC units.
+
+    Not frozen: a frozen dataclass builds itself through object.__setattr__, which tripled
+    the cost of every received frame; nothing holds an Rx beyond handling it.
+    """
 
     name: str
     signals: Mapping[str, float]
@@ -71,21 +89,83 @@ class FrameStats:
         }
 
 
-class _E2ESlot:
-    """E2E layout of one message: where its counter and CRC live and the counter's modulus."""
+def _range_limits(signal) -> tuple[float, float]:
+    """cantools' strict range with its tolerance (Message._assert_signal_values_valid)."""
+    tolerance = abs(signal.scale) * 1e-6
+    low = -math.inf if signal.minimum is None else signal.minimum - tolerance
+    high = math.inf if signal.maximum is None else signal.maximum + tolerance
+    return low, high
+
+
+def _range_can_be_exceeded(signal, low: float, high: float) -> bool:
+    """False if every raw value the signal's bits can hold scales into [low, high]."""
+    if signal.is_float:
+        return True
+    if signal.is_signed:
+        raw_ends = (-(1 << (signal.length - 1)), (1 << (signal.length - 1)) - 1)
+    else:
+        raw_ends = (0, (1 << signal.length) - 1)
+    ends = [signal.conversion.raw_to_scaled(raw, False) for raw in raw_ends]  # linear: the ends bound it
+    return not all(low <= value <= high for value in ends)
+
+
+def _caller_signal(signal) -> tuple:
+    """What encoding one signal takes, as Message.encode(strict=True) does it.
+
+    (name, scaled -> raw, raw -> scaled or None for the identity, is_float, low, high, choices)
+    """
+    conversion = signal.conversion
+    identity = isinstance(conversion, IdentityConversion)
+    # IdentityConversion.numeric_scaled_to_raw is round() for integers: call the builtin.
+    to_raw = round if identity and not conversion.is_float else conversion.numeric_scaled_to_raw
+    to_scaled = None if identity else conversion.raw_to_scaled
+    return (signal.name, to_raw, to_scaled, conversion.is_float, *_range_limits(signal), conversion.choices or None)
+
+
+class _Layout:
+    """One message as this codec encodes and checks it, worked out once from cantools' view."""
 
     def __init__(self, message: Message, counter_signal: str, crc_signal: str):
-        names = {s.name for s in message.signals}
-        self.protected = counter_signal in names and crc_signal in names
+        self.message = message
+        self.name = message.name
+        signals = message.signals
+        self.signal_names = frozenset(s.name for s in signals)
+        self.protected = counter_signal in self.signal_names and crc_signal in self.signal_names
         self.counter_signal = counter_signal
         self.crc_signal = crc_signal
+        # cantools' general path for what the precomputed one does not cover.
+        self.compiled = not message.is_container and not message.is_multiplexed()
+
+        # Encoding: the signals a caller gives (the E2E pair is this codec's), each with
+        # cantools' conversions, its range limits and its value table (a listed raw value
+        # is always allowed, as in cantools' strict check).
+        e2e = (counter_signal, crc_signal) if self.protected else ()
+        self.caller_signals = [_caller_signal(s) for s in signals if s.name not in e2e]
+        # Decoding: cantools' scaling of each signal that is not the identity, and the range
+        # checks that can fail at all (a 16-bit [0|65535] Statusword cannot be out of range).
+        self.scalings = [
+            (s.name, s.conversion.raw_to_scaled) for s in signals if not isinstance(s.conversion, IdentityConversion)
+        ]
+        self.range_checks = [
+            (s.name, *_range_limits(s)) for s in signals if _range_can_be_exceeded(s, *_range_limits(s))
+        ]
+
+        # cantools packs big-endian signals in network order and little-endian ones in a
+        # reversed frame (utils.encode_data/decode_data); a message uses one or both.
+        formats = create_encode_decode_formats(signals, message.length)
+        self._big = formats.big_endian if any(s.byte_order == "big_endian" for s in signals) else None
+        self._little = formats.little_endian if any(s.byte_order == "little_endian" for s in signals) else None
+
         self.modulus = 0
-        self.crc_mask = bytes(message.length)
+        self.crc_byte: int | None = None  # the CRC's byte index when it fills one byte exactly
         self.crc_patterns: list[bytes] = []
-        if not self.protected:
-            return
-        counter = message.get_signal_by_name(counter_signal)
-        crc = message.get_signal_by_name(crc_signal)
+        self.crc_correction: list[int] = []
+        if self.protected:
+            self._init_e2e(message)
+
+    def _init_e2e(self, message: Message) -> None:
+        counter = message.get_signal_by_name(self.counter_signal)
+        crc = message.get_signal_by_name(self.crc_signal)
         for sig in (counter, crc):
             if sig.scale != 1 or sig.offset != 0 or sig.is_float:
                 raise ValueError(f"{message.name}.{sig.name}: E2E signals must be raw integers")
@@ -93,12 +173,92 @@ class _E2ESlot:
             raise ValueError(f"{message.name}.{crc.name}: CRC-8 needs an 8-bit signal, not {crc.length}")
         self.modulus = 1 << counter.length
         zeros = {s.name: 0 for s in message.signals}
-        # The frame bits of each CRC value alone: the sender ORs one into the frame it encoded
-        # with CRC = 0, so a frame is encoded once, and the receiver masks the field out.
+        # The frame bits of each CRC value alone, encoded by cantools.
         self.crc_patterns = [
-            message.encode({**zeros, crc_signal: value}, scaling=False, strict=False) for value in range(256)
+            message.encode({**zeros, self.crc_signal: value}, scaling=False, strict=False) for value in range(256)
         ]
-        self.crc_mask = self.crc_patterns[0xFF]
+        byte_aligned = [i for i, b in enumerate(self.crc_patterns[0xFF]) if b == 0xFF]
+        if len(byte_aligned) == 1 and all(p[byte_aligned[0]] == v for v, p in enumerate(self.crc_patterns)):
+            self.crc_byte = byte_aligned[0]
+        # A CRC is affine in the frame: crc(a ^ b) = crc(a) ^ crc(b) ^ crc(0). A frame with CRC
+        # field value v is its zeroed frame XOR pattern[v], so the CRC of the zeroed frame is
+        # crc(frame) ^ correction[v]: one pass over the frame as received, no zeroed copy.
+        base = crc8_sae_j1850(bytes(message.length))
+        self.crc_correction = [crc8_sae_j1850(p) ^ base for p in self.crc_patterns]
+
+    # ---- bits ------------------------------------------------------------------------
+
+    def pack(self, raw: Mapping[str, int | float]) -> bytes:
+        """The frame of raw signal values, by cantools' compiled formats."""
+        if self._little is None:
+            return self._big.pack(raw) if self._big is not None else bytes(self.message.length)
+        little = self._little.pack(raw)[::-1]
+        if self._big is None:
+            return little
+        return bytes(map(operator.or_, self._big.pack(raw), little))
+
+    def unpack(self, data: bytes) -> dict[str, int | float]:
+        """Raw signal values of a frame of the right length."""
+        if self._little is None:
+            return self._big.unpack(data) if self._big is not None else {}
+        little = self._little.unpack(data[::-1])
+        if self._big is None:
+            return little
+        return {**self._big.unpack(data), **little}
+
+    def set_crc(self, frame: bytearray, crc: int) -> None:
+        """Write `crc` into the zeroed CRC field of `frame`."""
+        if self.crc_byte is not None:
+            frame[self.crc_byte] = crc
+        else:
+            for i, bits in enumerate(self.crc_patterns[crc]):
+                frame[i] |= bits
+
+    # ---- signals -----------------------------------------------------------------------
+
+    def raw_values(self, signals: Mapping[str, float], raw: bool) -> dict[str, int | float] | None:
+        """The raw values of the caller's signals, with cantools' strict checks (EncodeError).
+
+        None for values only cantools' general path takes (choice names).
+        """
+        if len(signals) > len(self.caller_signals):
+            extra = set(signals) - self.signal_names
+            if extra:
+                raise EncodeError(f"{self.name}: signals not in the message: {sorted(extra)}")
+        values: dict[str, int | float] = {}
+        try:
+            for name, to_raw, to_scaled, is_float, low, high, choices in self.caller_signals:
+                value = signals[name]
+                if raw:
+                    raw_value = value if is_float else round(value)
+                    scaled = value if to_scaled is None else to_scaled(value, False)
+                else:
+                    raw_value = to_raw(value)
+                    scaled = value
+                if (scaled < low or scaled > high) and not (choices and raw_value in choices):
+                    raise EncodeError(
+                        f'Expected signal "{name}" value within [{low}, {high}] in message "{self.name}", '
+                        f"but got {scaled}."
+                    )
+                values[name] = raw_value
+        except KeyError as exc:
+            raise EncodeError(f'{self.name}: the signal "{exc.args[0]}" is required for encoding.') from None
+        except TypeError:
+            return None  # a choice name or another non-number: cantools' general path
+        return values
+
+    def scale_in_place(self, values: dict[str, int | float]) -> dict[str, float]:
+        """Raw values (a fresh dict) to DBC units, as Message.decode(decode_choices=False) gives them."""
+        for name, to_scaled in self.scalings:
+            values[name] = to_scaled(values[name], False)
+        return values
+
+    def out_of_range(self, signals: Mapping[str, float]) -> bool:
+        for name, low, high in self.range_checks:
+            value = signals.get(name)  # None: a multiplexed signal this frame does not carry
+            if value is not None and (value < low or value > high):
+                return True
+        return False
 
 
 class BusCodec:
@@ -114,20 +274,21 @@ class BusCodec:
     ):
         self.db = db
         self.stats = FrameStats()
-        self._messages: dict[str, Message] = {}
-        self._slots: dict[str, _E2ESlot] = {}
-        for name in set(rx) | set(tx):
-            self._messages[name] = message_by_name(db, name)
-            self._slots[name] = _E2ESlot(self._messages[name], counter_signal, crc_signal)
+        rx, tx = set(rx), set(tx)
+        self._layouts = {
+            name: _Layout(message_by_name(db, name), counter_signal, crc_signal) for name in rx | tx
+        }
         self._rx_by_id = {
-            (self._messages[n].frame_id, self._messages[n].is_extended_frame): n for n in set(rx)
+            (layout.message.frame_id, layout.message.is_extended_frame): layout
+            for name, layout in self._layouts.items()
+            if name in rx
         }
         self._tx_counter: dict[str, int] = {n: 0 for n in tx}
         self._rx_counter: dict[str, int] = {}
         self._rx_rejects: Counter = Counter()
 
     def message(self, name: str) -> Message:
-        return self._messages[name]
+        return self._layouts[name].message
 
     # ---- sending ---------------------------------------------------------------------
 
@@ -138,33 +299,41 @@ class BusCodec:
         Values outside the DBC range raise cantools.database.EncodeError: a caller that
         can exceed them must clamp first (limits are checked against the DBC at start).
         """
-        message = self._messages[name]
-        slot = self._slots[name]
-        values = dict(signals)
-        if slot.protected:
+        layout = self._layouts[name]
+        values = layout.raw_values(signals, raw) if layout.compiled else None
+        if layout.protected:
             counter = self._tx_counter[name]
-            values[slot.counter_signal] = counter
-            values[slot.crc_signal] = 0
-        data = message.encode(values, scaling=not raw, strict=True)
-        if slot.protected:
-            self._tx_counter[name] = (counter + 1) % slot.modulus  # only once the frame is built
-            pattern = slot.crc_patterns[crc8_sae_j1850(data)]
-            data = bytes(b | p for b, p in zip(data, pattern))
+        if values is None:
+            data = bytearray(self._encode_by_cantools(layout, signals, raw))
+        else:
+            if layout.protected:
+                values[layout.counter_signal] = counter
+                values[layout.crc_signal] = 0
+            try:
+                data = bytearray(layout.pack(values))
+            except (OverflowError, ValueError, TypeError) as exc:  # fits the DBC range, not the bits
+                raise EncodeError(f"{name}: {exc}") from None
+        if layout.protected:
+            layout.set_crc(data, crc8_sae_j1850(data))
+            self._tx_counter[name] = (counter + 1) % layout.modulus  # only once the frame is built
         self.stats.tx[name] += 1
-        return can.Message(
-            arbitration_id=message.frame_id,
-            is_extended_id=message.is_extended_frame,
-            data=data,
-            is_fd=False,
-        )
+        message = layout.message
+        return can.Message(arbitration_id=message.frame_id, is_extended_id=message.is_extended_frame, data=data)
+
+    def _encode_by_cantools(self, layout: _Layout, signals: Mapping[str, float], raw: bool) -> bytes:
+        """cantools' strict encode (multiplexed messages, choice names), CRC field zeroed."""
+        values = dict(signals)
+        if layout.protected:
+            values[layout.counter_signal] = self._tx_counter[layout.name]
+            values[layout.crc_signal] = 0
+        return layout.message.encode(values, scaling=not raw, strict=True)
 
     # ---- receiving -------------------------------------------------------------------
 
     def decode(self, frame: can.Message, raw: bool = False) -> Rx | RxError | None:
         """Signals of a valid frame, the reason a frame is rejected, or None if not ours."""
-        key = (frame.arbitration_id, frame.is_extended_id)
-        name = self._rx_by_id.get(key)
-        if name is None:
+        layout = self._rx_by_id.get((frame.arbitration_id, frame.is_extended_id))
+        if layout is None:
             if (frame.arbitration_id, not frame.is_extended_id) in self._rx_by_id:
                 return self._reject(frame, RxError.WRONG_FRAME_TYPE)  # ID-format mismatch
             if self._is_known(frame):
@@ -173,24 +342,31 @@ class BusCodec:
             return self._reject(frame, RxError.UNKNOWN_ID)
         if frame.is_remote_frame or frame.is_error_frame or frame.is_fd:
             return self._reject(frame, RxError.WRONG_FRAME_TYPE)
-        message = self._messages[name]
-        data = bytes(frame.data)
-        if len(data) != message.length:
+        data = frame.data  # a bytearray; read here, never kept
+        if len(data) != layout.message.length:
             return self._reject(frame, RxError.WRONG_LENGTH)
         try:
-            signals = message.decode(data, decode_choices=False, scaling=not raw, allow_excess=False)
-        except Exception:  # cantools raises several types for bad payloads
+            if layout.compiled:
+                signals = raw_values = layout.unpack(data)
+                if not raw:  # in place: the E2E signals are raw integers, scaled or not
+                    layout.scale_in_place(signals)
+            else:  # the E2E signals are raw integers, so scaled and raw agree on them
+                signals = raw_values = layout.message.decode(data, decode_choices=False, scaling=not raw)
+        except Exception:  # cantools and bitstruct raise several types for bad payloads
             return self._reject(frame, RxError.UNDECODABLE)
         # The sequence is checked last: a corrupt or out-of-range frame must not move it.
-        error = (
-            self._check_crc(name, data, signals)
-            or self._check_range(message, signals, raw)
-            or self._check_counter(name, signals)
-        )
-        if error is not None:
-            return self._reject(frame, error)
-        self.stats.rx[name] += 1
-        return Rx(name=name, signals=signals, timestamp=frame.timestamp)
+        if layout.protected:
+            crc = raw_values[layout.crc_signal]
+            if crc8_sae_j1850(data) ^ layout.crc_correction[crc] != crc:
+                return self._reject(frame, RxError.BAD_CRC)
+        if not raw and layout.out_of_range(signals):  # raw counts are checked by the caller
+            return self._reject(frame, RxError.OUT_OF_RANGE)
+        if layout.protected:
+            error = self._check_counter(layout, raw_values[layout.counter_signal])
+            if error is not None:
+                return self._reject(frame, error)
+        self.stats.rx[layout.name] += 1
+        return Rx(name=layout.name, signals=signals, timestamp=frame.timestamp)
 
     def _is_known(self, frame: can.Message) -> bool:
         try:
@@ -199,39 +375,17 @@ class BusCodec:
             return False
         return message.is_extended_frame == frame.is_extended_id
 
-    def _check_crc(self, name: str, data: bytes, signals: Mapping[str, float]) -> RxError | None:
-        slot = self._slots[name]
-        if not slot.protected:
-            return None
-        zeroed = bytes(b & ~m & 0xFF for b, m in zip(data, slot.crc_mask))
-        return None if crc8_sae_j1850(zeroed) == int(signals[slot.crc_signal]) else RxError.BAD_CRC
-
-    def _check_counter(self, name: str, signals: Mapping[str, float]) -> RxError | None:
-        slot = self._slots[name]
-        if not slot.protected:
-            return None
-        counter = int(signals[slot.counter_signal])
+    def _check_counter(self, layout: _Layout, counter: int) -> RxError | None:
+        name = layout.name
         last = self._rx_counter.get(name)
-        error = None if last is None else _counter_error(counter, last, slot.modulus)
+        error = None if last is None else _counter_error(counter, last, layout.modulus)
         # A skip means lost frames; many rejects in a row mean the sender restarted: follow it.
-        if error in (None, RxError.SKIPPED_COUNTER) or self._rx_rejects[name] + 1 >= RESYNC_AFTER_REJECTS:
+        if error is None or error is RxError.SKIPPED_COUNTER or self._rx_rejects[name] + 1 >= RESYNC_AFTER_REJECTS:
             self._rx_counter[name] = counter
             self._rx_rejects[name] = 0
         else:
             self._rx_rejects[name] += 1
         return error
-
-    def _check_range(self, message: Message, signals: Mapping[str, float], raw: bool) -> RxError | None:
-        if raw:
-            return None  # raw counts are checked by the caller against scaled limits
-        for sig in message.signals:
-            value = signals[sig.name]
-            tolerance = abs(sig.scale) * 1e-6
-            if sig.minimum is not None and value < sig.minimum - tolerance:
-                return RxError.OUT_OF_RANGE
-            if sig.maximum is not None and value > sig.maximum + tolerance:
-                return RxError.OUT_OF_RANGE
-        return None
 
     def _reject(self, frame: can.Message, error: RxError) -> RxError:
         self.stats.errors[error.value] += 1
