@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from typing import Mapping
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -89,27 +89,39 @@ class FineStagePlant:
         self._A_acc = tuple(tuple(float(v) for v in row) for row in self._A[2:])
         self._B_acc = tuple(tuple(float(v) for v in row) for row in self._B[2:])
 
-    def _accelerations(self, th: float, xd: float, thd: float, x: float,
-                       f1: float, f2: float, tau: float) -> tuple[float, float]:
-        """Solve M(th) [xdd, thdd] = rhs of (9)-(10) with the analytic 2x2 inverse."""
-        p = self.params
+    def accelerations_at(self, u: Sequence[float]) -> Callable[[float, float, float, float], tuple[float, float]]:
+        """(xdd, thdd) of eqs (9)-(10) as a function of the state (x_g1, theta_y, dx_g1, dtheta_y)
+        with u = (f_x1, f_x2, tau_y) held: the integrator calls it twice per substep, so the
+        input's terms and the parameters are bound once here, as Python floats.
+
+        M(th) [xdd, thdd] = rhs is solved with the analytic 2x2 inverse.
+        """
+        f1, f2, tau = (float(v) for v in u)
         L_fx1, L_fx2 = self.actuation_heights
-        c, s = math.cos(th), math.sin(th)
-        thd2 = thd * thd
-        # Everything but the mass-matrix terms moved to the right-hand side.
-        r1 = f1 + f2 - p.C_x1 * xd - p.K_x1 * x + self._ml * s * thd2
-        r2 = (tau + (f1 * L_fx1 + f2 * L_fx2) * c - p.C_thy * thd - p.K_thy * th
-              + self._mlg * s + self._mll * s * c * thd2)
-        m12 = self._ml * c
-        m22 = p.J_thy + self._mll * c * c
-        det = self._m11 * m22 - m12 * m12  # = (M1+M2) J + M1 M2 L^2 cos^2 > 0
-        return (m22 * r1 - m12 * r2) / det, (self._m11 * r2 - m12 * r1) / det
+        p = self.params
+        force = f1 + f2  # Q_x
+        moment_arm_force = f1 * L_fx1 + f2 * L_fx2  # the VCMs' share of Q_th, times cos(th)
+        C_x1, K_x1, C_thy, K_thy, J_thy = p.C_x1, p.K_x1, p.C_thy, p.K_thy, p.J_thy
+        m11, ml, mll, mlg = self._m11, self._ml, self._mll, self._mlg
+        cos, sin = math.cos, math.sin
+
+        def accelerations(x: float, th: float, xd: float, thd: float) -> tuple[float, float]:
+            c, s = cos(th), sin(th)
+            thd2 = thd * thd
+            # Everything but the mass-matrix terms moved to the right-hand side.
+            r1 = force - C_x1 * xd - K_x1 * x + ml * s * thd2
+            r2 = tau + moment_arm_force * c - C_thy * thd - K_thy * th + mlg * s + mll * s * c * thd2
+            m12 = ml * c
+            m22 = J_thy + mll * c * c
+            det = m11 * m22 - m12 * m12  # = (M1+M2) J + M1 M2 L^2 cos^2 > 0
+            return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
+
+        return accelerations
 
     def derivatives(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """xdot of eqs (9)-(10). Pure; t is unused (time-invariant) but kept for ODE solvers."""
         xg, th, xd, thd = _floats(x)
-        f1, f2, tau = _floats(u)
-        xdd, thdd = self._accelerations(th, xd, thd, xg, f1, f2, tau)
+        xdd, thdd = self.accelerations_at(_floats(u))(xg, th, xd, thd)
         return np.array([xd, thd, xdd, thdd])
 
     def linearised(self) -> tuple[np.ndarray, np.ndarray]:
@@ -120,7 +132,7 @@ class FineStagePlant:
         """derivatives(x, u) - A x - B u: the purely nonlinear part, O(|x|^2) at the origin."""
         xg, th, xd, thd = _floats(x)
         f1, f2, tau = _floats(u)
-        xdd, thdd = self._accelerations(th, xd, thd, xg, f1, f2, tau)
+        xdd, thdd = self.accelerations_at((f1, f2, tau))(xg, th, xd, thd)
         (a0, a1, a2, a3), (b0, b1, b2, b3) = self._A_acc
         (c0, c1, c2), (d0, d1, d2) = self._B_acc
         # Position rows of A are exactly the velocities, so their residual is exactly zero.
@@ -130,6 +142,10 @@ class FineStagePlant:
             xdd - (a0 * xg + a1 * th + a2 * xd + a3 * thd + c0 * f1 + c1 * f2 + c2 * tau),
             thdd - (b0 * xg + b1 * th + b2 * xd + b3 * thd + d0 * f1 + d1 * f2 + d2 * tau),
         ])
+
+    def output_values(self, x: Sequence[float]) -> tuple[float, float]:
+        """outputs() of one state as Python floats, for the emulator's sample of each period."""
+        return x[0] + self.params.L_m * math.sin(x[1]), x[1]
 
     def outputs(self, x: np.ndarray) -> tuple[float | np.ndarray, float | np.ndarray]:
         """(x_m, theta_y), x_m = x_g1 + L_m sin(theta_y); (13) linearises it. Also takes (4, N)."""

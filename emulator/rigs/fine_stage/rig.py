@@ -4,9 +4,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-import numpy as np
-
-from emulator.physics.integrator import ExponentialIntegrator
+from emulator.physics.integrator import TwoDofExponentialIntegrator
 from emulator.rig import TickedRig
 from emulator.rigs.fine_stage.physics import FineStagePlant
 
@@ -21,14 +19,15 @@ class FineStageRig(TickedRig):
     def __init__(self, config: EmulatorConfig):
         super().__init__(config)
         self.plant = FineStagePlant(config.plant.params, config.plant.actuator_heights)
-        A, B = self.plant.linearised()
-        self.integrator = ExponentialIntegrator(A, B, self.plant.residual, self.tick_s)
-        self.state = np.zeros(4)
+        A, _ = self.plant.linearised()
+        # ETD2RK around the linearisation, on floats (the plant's 4 states are too few for numpy).
+        self.integrator = TwoDofExponentialIntegrator(A, self.plant.accelerations_at, self.tick_s)
+        self.state: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)  # x_g1, theta_y, dx_g1, dtheta_y
 
     def _integrate(self, n_ticks: int, inputs: dict[str, float]) -> None:
-        u = np.array([inputs[name] for name in INPUTS])
+        u = [inputs[name] for name in INPUTS]
         self.state = self.integrator.advance(self.state, u, n_ticks)
 
     def _values(self) -> dict[str, float]:
-        x_m, theta_y = self.plant.outputs(self.state)
-        return {"x_m": float(x_m), "theta_y": float(theta_y)}
+        x_m, theta_y = self.plant.output_values(self.state)
+        return {"x_m": x_m, "theta_y": theta_y}
