@@ -26,6 +26,7 @@ from typing import Callable
 import can
 
 from canwire.codec import BusCodec, Rx, RxError
+from canwire.gc_quiet import quiet_gc
 from canwire.pacing import Pacing
 from emulator.config import DriveConfig, EmulatorConfig
 from emulator.drives.cia402 import Emergency
@@ -77,14 +78,16 @@ class EmulatorService:
 
     def run(self, should_stop: Callable[[], bool]) -> None:
         self._send_heartbeats(NMT_BOOT_UP)
-        while not should_stop():
-            frame = self.bus.recv(timeout=self._recv_timeout())
-            if frame is not None:
-                self.handle(frame)
-            if self.pacing is Pacing.REALTIME:
-                self._advance(self._wall_t())
-            self._advance(self._safe_horizon())
-            self._heartbeat_if_due()
+        with quiet_gc() as quiet:  # no collector pause inside a cycle; young objects in idle time
+            while not should_stop():
+                frame = self.bus.recv(timeout=self._recv_timeout())
+                if frame is not None:
+                    self.handle(frame)
+                if self.pacing is Pacing.REALTIME:
+                    self._advance(self._wall_t())
+                self._advance(self._safe_horizon())
+                self._heartbeat_if_due()
+                quiet.collect_if_due()
 
     def handle(self, frame: can.Message) -> None:
         """One received frame; bad frames are counted by the codec and go no further."""
