@@ -22,6 +22,8 @@ class CycleFeedback:
     sensors: dict[str, float] = field(default_factory=dict)
     evaluation: dict[str, float] = field(default_factory=dict)
     emergencies: list[tuple[str, int, int]] = field(default_factory=list)  # (role, code, register)
+    first_at: float | None = None  # clock when the cycle's first frame arrived
+    complete_at: float | None = None  # clock when every drive and sensor had answered
 
 
 class ControllerBus:
@@ -70,6 +72,8 @@ class ControllerBus:
         """Receive until every drive and sensor has answered, or the clock passes `deadline`."""
         feedback = CycleFeedback()
         self._receive_until(feedback, self.is_complete, deadline, clock)
+        if self.is_complete(feedback):
+            feedback.complete_at = clock()
         return feedback
 
     def collect_evaluation(self, feedback: CycleFeedback, deadline: float, clock: Callable[[], float]) -> None:
@@ -89,6 +93,8 @@ class ControllerBus:
                 return
             frame = self.bus.recv(timeout=remaining)
             if frame is not None:
+                if feedback.first_at is None:
+                    feedback.first_at = clock()
                 self.receive(frame, feedback)
 
     def _has_evaluation(self, feedback: CycleFeedback) -> bool:

@@ -83,6 +83,11 @@ class CycleTiming:
     incomplete_feedback: int = 0
     skipped_slots: int = 0  # realtime: SYNC slots dropped because the loop ran late
     late_frames: int = 0  # feedback that arrived after its cycle's window (lockstep: its timeout)
+    # The controller's links of the critical path, per complete cycle: SYNC sent to the first
+    # answer received, first answer to the last one the law needs, that one to the commands sent.
+    sync_to_first_feedback_s: list[float] = field(default_factory=list)
+    feedback_burst_s: list[float] = field(default_factory=list)
+    feedback_to_commands_s: list[float] = field(default_factory=list)
     wall_s: float = 0.0
     cycles: int = 0
 
@@ -270,6 +275,7 @@ class ControlLoop:
         for role, (controlword, _) in commands.items():
             self._controlwords[role] = controlword
         end = self.clock()
+        self._note_links(start, feedback, end)
         self.bus.collect_evaluation(feedback, collect_until, self.clock)
         self.timing.cycle_busy_s.append(end - start)
         if self.pacing is Pacing.REALTIME and end > deadline + self.period:
@@ -278,6 +284,13 @@ class ControlLoop:
         self.total_cycles += 1
         self._k += 1
         return feedback
+
+    def _note_links(self, start: float, feedback: CycleFeedback, end: float) -> None:
+        if feedback.first_at is None or feedback.complete_at is None:
+            return  # an incomplete cycle has no critical path to speak of
+        self.timing.sync_to_first_feedback_s.append(feedback.first_at - start)
+        self.timing.feedback_burst_s.append(feedback.complete_at - feedback.first_at)
+        self.timing.feedback_to_commands_s.append(end - feedback.complete_at)
 
     def _next_deadline(self) -> float:
         """The next slot on the absolute grid; slots already past are skipped, not crammed in."""

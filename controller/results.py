@@ -38,6 +38,11 @@ def _cycle_time(config: BusMap, pacing: Pacing, run: RunResult) -> dict:
         "busy_s": distribution(timing.cycle_busy_s),
         "incomplete_feedback_cycles": timing.incomplete_feedback,
         "late_frames": timing.late_frames,
+        "links": {
+            "sync_to_first_feedback_s": distribution(timing.sync_to_first_feedback_s),
+            "feedback_burst_s": distribution(timing.feedback_burst_s),
+            "feedback_to_commands_s": distribution(timing.feedback_to_commands_s),
+        },
     }
     if pacing is Pacing.REALTIME:
         report["sync_lateness_s"] = distribution(timing.sync_lateness_s)

@@ -27,6 +27,7 @@ import can
 
 from canwire.codec import BusCodec, Rx, RxError
 from canwire.gc_quiet import quiet_gc
+from canwire.stats import distribution
 from canwire.pacing import Pacing
 from emulator.config import DriveConfig, EmulatorConfig
 from emulator.drives.cia402 import Emergency
@@ -237,18 +238,8 @@ class EmulatorService:
             "links": self.timing.report(),
         }
         if self.command_delays_s:
-            report["command_delay_after_sync_s"] = percentiles(self.command_delays_s)
+            report["command_delay_after_sync_s"] = distribution(self.command_delays_s)
         return report
-
-
-def percentiles(values: list[float]) -> dict:
-    ordered = sorted(values)
-    return {
-        "p50": ordered[(len(ordered) - 1) // 2],
-        "p99": ordered[int(0.99 * (len(ordered) - 1))],
-        "max": ordered[-1],
-        "count": len(ordered),
-    }
 
 
 class LinkTiming:
@@ -268,6 +259,6 @@ class LinkTiming:
     def report(self) -> dict:
         report: dict = {"early_syncs": self.early_syncs, "ticks_integrated_at_sync": self.ticks_at_sync}
         if self.burst_s:
-            report["sync_to_first_answer_s"] = percentiles(self.sync_to_first_answer_s)
-            report["burst_s"] = percentiles(self.burst_s)
+            report["sync_to_first_answer_s"] = distribution(self.sync_to_first_answer_s)
+            report["burst_s"] = distribution(self.burst_s)
         return report

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import math
-import statistics
 from typing import Mapping, Sequence
 
 import numpy as np
 
 from canwire.busload import bus_load_percent
+from canwire.stats import distribution  # noqa: F401  (results and benchmarks read it from here too)
 
 
 def settling_time(t: np.ndarray, y: np.ndarray, target: float, band: float, start: float) -> float | None:
@@ -48,20 +47,6 @@ def regulation_metrics(t: Sequence[float], y: Sequence[float], start: float, ban
         "peak": float(abs(y[index])),
         "peak_time_s": float(t[index] - start),
         "settling_time_s": settling_time(t, y, 0.0, band, start),
-    }
-
-
-def distribution(values: Sequence[float]) -> dict | None:
-    """p50/p99/max of a sample (seconds), or None if empty."""
-    if not values:
-        return None
-    ordered = sorted(values)
-    return {
-        "p50": statistics.median(ordered),
-        "p99": ordered[min(len(ordered) - 1, math.ceil(0.99 * len(ordered)) - 1)],
-        "max": ordered[-1],
-        "mean": statistics.fmean(ordered),
-        "count": len(ordered),
     }
 
 
