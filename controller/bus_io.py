@@ -93,9 +93,9 @@ class ControllerBus:
                 return
             frame = self.bus.recv(timeout=remaining)
             if frame is not None:
-                if feedback.first_at is None:
-                    feedback.first_at = clock()
                 self.receive(frame, feedback)
+                if feedback.first_at is None and (feedback.statuswords or feedback.sensors):
+                    feedback.first_at = clock()  # a drive's or sensor's answer, not any frame
 
     def _has_evaluation(self, feedback: CycleFeedback) -> bool:
         return len(feedback.evaluation) == len(self.config.evaluation)
