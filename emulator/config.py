@@ -13,6 +13,9 @@ from canwire.config import ConfigError, Section, dbc_named_by, load_toml
 from emulator.rig import RigKind
 from emulator.rigs import RIGS
 
+# Realtime: a command takes effect on arrival (at the next internal tick), or, as a drive in a
+# CiA 402 cyclic synchronous mode takes its setpoint (a synchronous RPDO), at the next SYNC.
+REALTIME_COMMAND_MODES = ("on_arrival", "at_next_sync")
 MIN_SUBSTEPS = 10  # the floor: integrate at least 10x finer than the control period
 
 
@@ -57,6 +60,7 @@ class EmulatorConfig:
     period_s: float
     substeps: int
     lockstep_command_delay_s: float
+    realtime_commands: str  # one of REALTIME_COMMAND_MODES: when a realtime command takes effect
     heartbeat_period_s: float
     sync_message: str
     counter_signal: str
@@ -97,6 +101,7 @@ def load_emulator_config(path: str | Path, period_s: float | None = None) -> Emu
         period_s=period_s or timing.positive("period_s"),
         substeps=substeps,
         lockstep_command_delay_s=timing.get("lockstep_command_delay_s", float),
+        realtime_commands=timing.choice("realtime_commands", REALTIME_COMMAND_MODES, REALTIME_COMMAND_MODES[0]),
         heartbeat_period_s=timing.positive("heartbeat_period_s"),
         sync_message=top.section("sync").get("message", str),
         counter_signal=e2e.get("counter_signal", str),

@@ -2,7 +2,8 @@
 
 Node I/O only: decoded commands are handed to the rig with their apply time, and at each
 SYNC the rig is advanced, sampled, and every node answers. Two pacings, the same frames:
-- realtime: rig time is the wall clock since start; a command applies on arrival;
+- realtime: rig time is the wall clock since start; a command applies on arrival, or with
+  `realtime_commands = "at_next_sync"` (a CiA 402 cyclic synchronous mode) at the next SYNC;
 - lockstep: each SYNC advances exactly one period; a command applies a configured delay
   after the SYNC it answers, so a run is deterministic.
 
@@ -12,7 +13,8 @@ change in between. Inputs change only when a command applies, so after each answ
 command the plant is integrated ahead to the `_safe_horizon`: the earliest instant a command
 not yet received could apply (lockstep: the SYNC's time plus the command delay; once every
 drive's command is in, or when the delay is a whole period or more, the next SYNC's time), or
-in realtime, once every drive's command is in, a little before the next SYNC is due. This is
+in realtime, once every drive's command is in (or, with synchronous commands, at once), a
+little before the next SYNC is due. This is
 exact: the same ticks with the same inputs, only computed earlier. A realtime SYNC that comes
 before the plant's time (after a late one) is sampled at the plant's time and counted.
 """
@@ -71,6 +73,8 @@ class EmulatorService:
         self.sync_count = 0
         self.command_delays_s: list[float] = []  # realtime: SYNC -> command arrival
         self.integrate_ahead = integrate_ahead  # off only to show that it changes no result
+        self.synchronous_commands = pacing is Pacing.REALTIME and config.realtime_commands == "at_next_sync"
+        self._held_commands: dict[str, tuple[str, int, float]] = {}  # drive -> its latest command
         self._commanded_since_sync: set[str] = set()
         self._integrate_ahead_ok = False  # realtime: the last SYNC came on time
         self.timing = LinkTiming()
@@ -118,6 +122,7 @@ class EmulatorService:
         if self.rig.t > t + 1e-12:  # realtime only: integrated ahead past an early SYNC
             self.timing.early_syncs += 1
         self.timing.ticks_at_sync += max(self.rig.ticks_at(t) - self.rig.tick, 0)
+        self._apply_held_commands(t)
         self._advance(t)
         self._publish(self.rig.sample(), received)
 
@@ -129,16 +134,24 @@ class EmulatorService:
 
     def _on_command(self, rx: Rx) -> None:
         drive = self._drive_of_command[rx.name]
-        if self.pacing is Pacing.LOCKSTEP:
-            t_apply = (self._last_sync_t or 0.0) + self.command_delay_s
-        else:
-            t_apply = self._wall_t()
-            if self._last_sync_wall is not None:
-                self.command_delays_s.append(t_apply - self._last_sync_wall)
-        self.rig.schedule_command(
-            t_apply, drive.name, int(rx.signals[drive.controlword_signal]), rx.signals[drive.setpoint_signal]
-        )
+        command = (drive.name, int(rx.signals[drive.controlword_signal]), rx.signals[drive.setpoint_signal])
         self._commanded_since_sync.add(drive.name)
+        if self.pacing is Pacing.LOCKSTEP:
+            self.rig.schedule_command((self._last_sync_t or 0.0) + self.command_delay_s, *command)
+            return
+        t_arrival = self._wall_t()
+        if self._last_sync_wall is not None:
+            self.command_delays_s.append(t_arrival - self._last_sync_wall)
+        if self.synchronous_commands:
+            self._held_commands[drive.name] = command  # the latest one counts, as in an RPDO buffer
+        else:
+            self.rig.schedule_command(t_arrival, *command)
+
+    def _apply_held_commands(self, t_sync: float) -> None:
+        """At a realtime SYNC: the setpoints that came since the previous SYNC take effect now."""
+        for command in self._held_commands.values():
+            self.rig.schedule_command(t_sync, *command)
+        self._held_commands.clear()
 
     def _safe_horizon(self) -> float:
         """How far the plant may be integrated now with nothing that can still change its inputs."""
@@ -150,7 +163,8 @@ class EmulatorService:
             if all_commanded or self.command_delay_s >= period:
                 return self._last_sync_t + period
             return self._last_sync_t + self.command_delay_s
-        if all_commanded and self._integrate_ahead_ok:
+        # Synchronous commands wait for the next SYNC: nothing can change the inputs before it.
+        if (all_commanded or self.synchronous_commands) and self._integrate_ahead_ok:
             return self._last_sync_t + REALTIME_AHEAD_FRACTION * period
         return self.rig.t
 

@@ -79,3 +79,34 @@ def test_with_a_shorter_delay_the_commands_arrival_releases_the_rest_of_the_peri
     _, at_sync = closed_loop_run(False, 0.3 * period)
     assert report["links"]["ticks_integrated_at_sync"] < 0.1 * at_sync["links"]["ticks_integrated_at_sync"]
     assert report["links"]["ticks_integrated_at_sync"] >= substeps  # the first SYNC's period, at least
+
+
+def test_realtime_synchronous_commands_wait_for_the_next_sync():
+    """`realtime_commands = "at_next_sync"`: a command that arrives between two SYNCs takes
+    effect at the second one, not on arrival (with "on_arrival", on arrival)."""
+    import dataclasses
+
+    from emulator.drives.cia402 import DriveState
+
+    for mode, state_before_second_sync in (("at_next_sync", DriveState.SWITCH_ON_DISABLED),
+                                           ("on_arrival", DriveState.READY_TO_SWITCH_ON)):
+        config = dataclasses.replace(load_emulator_config(RIG / "emulator.toml"), realtime_commands=mode)
+        now = [0.0]
+        bus = can.Bus(interface="virtual", channel=f"sync-commands-{uuid.uuid4().hex}")
+        try:
+            service = EmulatorService(config, bus, EmulatorPacing.REALTIME, clock=lambda: now[0])
+            drive = config.drives[0]
+            host = type(service.codec)(config.db, [], [config.sync_message, drive.command_message],
+                                       config.counter_signal, config.crc_signal)
+            shutdown = {drive.controlword_signal: 0x06, drive.setpoint_signal: 0.0}  # CiA 402 "shutdown"
+            service.handle(host.encode(config.sync_message, {}))
+            now[0] = 0.0004
+            service.handle(host.encode(drive.command_message, shutdown))
+            service._advance(0.0009)
+            assert service.rig.drives[drive.name].state is state_before_second_sync, mode
+            now[0] = 0.001
+            service.handle(host.encode(config.sync_message, {}))
+            assert service.rig.drives[drive.name].state is DriveState.READY_TO_SWITCH_ON, mode
+            assert service.command_delays_s == [0.0004]
+        finally:
+            bus.shutdown()
