@@ -12,6 +12,7 @@ on the host, and the 1 kHz loop cannot be held there (README "Running on vcan").
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -549,3 +550,26 @@ def _kill_session(process: subprocess.Popen) -> None:
         pass
     if process.poll() is None:
         process.wait(timeout=60)
+
+
+# ---- the critical path's links, as measured on vcan (issue 11) -------------------------------------
+
+
+def test_the_links_of_the_critical_path_are_reported_on_vcan(lockstep):
+    """Both daemons report their links per cycle on socketcan too; the figures go to
+    results/vcan-links.json beside the JUnit file. In this TCG VM Python runs 25-30x slower than
+    on the host, so they show where a cycle's time goes there, not what realtime would be."""
+    controller_links = lockstep.run.controller["cycle_time"]["links"]
+    emulator_links = lockstep.run.emulator["links"]
+    cycles = lockstep.run.controller["cycle_time"]["cycles"]
+    for name, figures in controller_links.items():
+        assert figures is not None and figures["count"] == cycles and figures["p50"] > 0, name
+    for name in ("sync_to_first_answer_s", "burst_s"):
+        assert emulator_links[name]["count"] == lockstep.run.emulator["sync_count"] and emulator_links[name]["p50"] > 0
+    # Answer first: after the first SYNC each one finds its period already integrated.
+    substeps = 10  # rigs/fine_stage/emulator.toml substeps_per_period
+    assert emulator_links["ticks_integrated_at_sync"] == substeps
+    out = ROOT / "results" / "vcan-links.json"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(json.dumps({"transport": "socketcan vcan0 (QEMU TCG VM)", "lockstep_cycles": cycles,
+                               "controller": controller_links, "emulator": emulator_links}, indent=2) + "\n")
