@@ -20,9 +20,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--pacing", choices=[p.value for p in Pacing], default="lockstep")
     parser.add_argument("--period", type=float, help="control period in s (overrides the config)")
     parser.add_argument("--command-delay", type=float, help="lockstep: command apply delay after SYNC, s")
+    parser.add_argument("--busy-poll-us", type=non_negative, default=0.0,
+                        help="realtime: poll the bus without sleeping this many us before each expected SYNC; "
+                             "saves the wake-up of an idle CPU at the price of that CPU time (default: 0, off)")
     parser.add_argument("--results", help="write frame counts and timing statistics here (JSON) at exit")
     add_bus_arguments(parser)
     return parser
+
+
+def non_negative(text: str) -> float:
+    value = float(text)
+    if not value >= 0.0:  # also refuses nan
+        raise argparse.ArgumentTypeError(f"must be a non-negative number, got {text}")
+    return value
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,7 +44,8 @@ def main(argv: list[str] | None = None) -> int:
         return started
     config, bus, where = started
     try:
-        service = EmulatorService(config, bus, Pacing(args.pacing), command_delay_s=args.command_delay)
+        service = EmulatorService(config, bus, Pacing(args.pacing), command_delay_s=args.command_delay,
+                                  busy_poll_s=args.busy_poll_us * 1e-6)
         log.info("emulating %s on %s, %s pacing", config.path.name, where, args.pacing)
         stop.notifier.ready(f"emulating {config.path.parent.name} on {where}, {args.pacing}")
         service.run(stop)

@@ -55,6 +55,7 @@ class EmulatorService:
         clock: Callable[[], float] = time.monotonic,
         command_delay_s: float | None = None,
         integrate_ahead: bool = True,
+        busy_poll_s: float = 0.0,
     ):
         self.config = config
         self.bus = bus
@@ -73,6 +74,7 @@ class EmulatorService:
         self.sync_count = 0
         self.command_delays_s: list[float] = []  # realtime: SYNC -> command arrival
         self.integrate_ahead = integrate_ahead  # off only to show that it changes no result
+        self.busy_poll_s = busy_poll_s  # realtime: poll this long before each expected SYNC (costs CPU)
         self.synchronous_commands = pacing is Pacing.REALTIME and config.realtime_commands == "at_next_sync"
         self._held_commands: dict[str, tuple[str, int, float]] = {}  # drive -> its latest command
         self._commanded_since_sync: set[str] = set()
@@ -238,7 +240,14 @@ class EmulatorService:
 
     def _recv_timeout(self) -> float:
         # Wake at least once a period so the watchdog and heartbeats run without frames.
-        return self.config.period_s if self.pacing is Pacing.REALTIME else 0.05
+        if self.pacing is not Pacing.REALTIME:
+            return 0.05
+        if self.busy_poll_s > 0 and self._last_sync_wall is not None:
+            # Poll without blocking from busy_poll_s before the next SYNC is due until it comes:
+            # an idle vCPU halts, and waking it costs tens of microseconds on the critical path.
+            until_poll = self._last_sync_wall + self.config.period_s - self.busy_poll_s - self._wall_t()
+            return min(max(until_poll, 0.0), self.config.period_s)
+        return self.config.period_s
 
     # ---- report --------------------------------------------------------------------
 
