@@ -92,8 +92,7 @@ def _write_outputs(args: argparse.Namespace, config: ControllerConfig, run: RunR
     if args.plot and run.trace.t:
         from controller.evaluation.plot import plot_step  # matplotlib only when a plot is asked for
 
-        title = f"fine stage: 100 um step, {config.actuation.decoupling}, L_fx = {config.actuation.L_fx:.3f} m"
-        plot_step(run.trace, title, args.plot)
+        plot_step(run.trace, results, args.plot)  # title and metrics from the results
     if args.json:
         print(json.dumps(results, sort_keys=True), flush=True)
 
