@@ -13,6 +13,12 @@ import pytest
 from matplotlib.patches import Polygon, Rectangle
 
 from controller.evaluation.plot import legend_labels, plot_step, step_of
+from controller.fidelity import FidelityCase, Tolerance
+from controller.identification.estimate import FrequencyResponse
+from controller.identification.plot import magnitude_label, plot_bode, plot_fig13, transfer_unit
+from controller.identification.report import summary
+from controller.rigs.fine_stage.identification import SIGNAL_UNITS as FINE_STAGE_UNITS
+from controller.rigs.xy_table.fidelity import SIGNAL_UNITS as XY_UNITS
 
 MIN_PNG_BYTES = 20_000  # a real figure, not an empty canvas
 
@@ -113,3 +119,87 @@ def test_step_plot_shows_the_whole_run_when_a_signal_never_settles(tmp_path):
 def test_step_is_read_from_the_reference():
     t = np.arange(0.0, 0.1, 0.001)
     assert step_of(t, np.where(t >= 0.03, 5e-5, 1e-5)) == pytest.approx((1e-5, 4e-5, 0.03))
+
+
+# --- Bode plots ----------------------------------------------------------------------------
+
+FREQS = np.array([1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0])
+
+
+def two_by_two_case(tolerance=Tolerance(1.0, 5.0, 1.0, 100.0)) -> FidelityCase:
+    def response(f):
+        s = 2j * np.pi * np.asarray(f, dtype=float)
+        g = np.empty((s.size, 2, 2), dtype=complex)
+        g[:, 0, 0], g[:, 0, 1] = 1 / (2 * s**2), 0.1 / (s**2 + 10 * s + 100)
+        g[:, 1, 0], g[:, 1, 1] = 0.5 / (s**2 + 3 * s + 4000), 1 / (0.01 * s**2)
+        return g
+    return FidelityCase("synthetic", ("f_x", "tau_y"), ("x_m", "theta_y"), tolerance, response)
+
+
+def identified_entry(case: FidelityCase, **operating_point) -> dict:
+    g = case.response(FREQS) * 1.02  # identified 0.17 dB above the model
+    fr = FrequencyResponse(FREQS, case.inputs, case.outputs, g, np.ones(g.shape))
+    return summary(fr, case, 0, **operating_point)
+
+
+@pytest.mark.parametrize("output, input_, expected", [
+    ("m", "N", "m/N"), ("rad", "N m", "rad/(N m)"), ("m", "PWM#", "m/PWM#"), ("m", None, None),
+])
+def test_transfer_units_are_the_output_over_the_input(output, input_, expected):
+    assert transfer_unit(output, input_) == expected
+
+
+def test_the_rigs_name_the_units_of_their_signals():
+    assert magnitude_label("x_m", "f_x", FINE_STAGE_UNITS) == "|x_m/f_x| [dB re 1 m/N]"
+    assert magnitude_label("theta_y", "tau_y", FINE_STAGE_UNITS) == "|theta_y/tau_y| [dB re 1 rad/(N m)]"
+    assert magnitude_label("x_m", "u_x", XY_UNITS) == "|x_m/u_x| [dB re 1 m/PWM#]"
+
+
+def test_bode_plot_has_units_the_checked_band_and_the_verdict(tmp_path):
+    case = two_by_two_case()
+    path, size = png(tmp_path, "bode.png")
+    fig = plot_bode(identified_entry(case, L_fx=0.0), case, "synthetic", path, units=FINE_STAGE_UNITS)
+    assert size() > MIN_PNG_BYTES
+    magnitudes = [ax for ax in fig.axes if ax.get_ylabel().startswith("|")]
+    assert sorted(ax.get_ylabel() for ax in magnitudes) == sorted([
+        "|x_m/f_x| [dB re 1 m/N]", "|x_m/tau_y| [dB re 1 m/(N m)]",
+        "|theta_y/f_x| [dB re 1 rad/N]", "|theta_y/tau_y| [dB re 1 rad/(N m)]"])
+    phases = [ax for ax in fig.axes if ax.get_ylabel() == "phase [deg]"]
+    assert len(phases) == 4
+    for ax in magnitudes + phases:
+        (band,) = spans(ax)
+        assert span_range(band, "x") == pytest.approx((1.0, 100.0))
+        assert ax.get_xlim()[0] < 1.0 and ax.get_xlim()[1] > 100.0  # the band's edges show
+    assert legend_labels(magnitudes[0]) == [
+        "checked band 1-100 Hz", "model (ZOH + loop delay)", "identified through the bus"]
+    verdicts = [ax.get_title().split("\n")[1] for ax in magnitudes]
+    assert all(v.startswith("worst in band: 0.172 dB") and v.endswith("limits 1 dB / 5 deg: passed") for v in verdicts)
+    assert all(ax.get_xlabel() == "frequency [Hz]" for ax in phases[-2:])
+
+
+def test_bode_plot_of_independent_axes_draws_only_the_checked_pairs(tmp_path):
+    def response(f):
+        s = 2j * np.pi * np.asarray(f, dtype=float)
+        g = np.zeros((s.size, 2, 2), dtype=complex)
+        g[:, 0, 0], g[:, 1, 1] = 2.7e-4 / (s * (0.05 * s + 1)), 2.9e-4 / (s * (0.055 * s + 1))
+        return g
+    case = FidelityCase("axes", ("u_x", "u_y"), ("x_m", "y_m"), Tolerance(1.0, 5.0, 1.0, 20.0), response,
+                        pairs=(("x_m", "u_x"), ("y_m", "u_y")))
+    path, size = png(tmp_path, "bode_axes.png")
+    fig = plot_bode(identified_entry(case), case, "axes", path, units=XY_UNITS)
+    assert size() > MIN_PNG_BYTES
+    assert [ax.get_ylabel() for ax in fig.axes if ax.get_ylabel().startswith("|")] == [
+        "|x_m/u_x| [dB re 1 m/PWM#]", "|y_m/u_y| [dB re 1 m/PWM#]"]
+
+
+def test_fig13_has_g21_in_rad_per_newton_and_a_line_per_L_fx(tmp_path):
+    case = two_by_two_case()
+    entries = [identified_entry(case, L_fx=L) for L in (0.0, 0.051)]
+    path, size = png(tmp_path, "fig13.png")
+    fig = plot_fig13(entries, {0.0: case.response, 0.051: case.response}, path, units=FINE_STAGE_UNITS,
+                     tolerance=case.tolerance)
+    assert size() > MIN_PNG_BYTES
+    ax_m, ax_p = fig.axes
+    assert ax_m.get_ylabel() == "|g21| [dB re 1 rad/N]" and ax_p.get_ylabel() == "phase of g21 [deg]"
+    labels = legend_labels(ax_m)
+    assert "L_fx = 0 m" in labels and "L_fx = 0.051 m" in labels and "checked band 1-100 Hz" in labels

@@ -40,6 +40,7 @@ log = logging.getLogger("canrig.identify")
 
 INPUTS = ("f_x", "tau_y")  # the plant inputs of G(s): total x force, pitch torque
 OUTPUTS = ("x_m", "theta_y")
+SIGNAL_UNITS = {"f_x": "N", "tau_y": "N m", "x_m": "m", "theta_y": "rad"}  # for the Bode plots' axes
 
 
 @dataclass(frozen=True)
@@ -227,11 +228,11 @@ def write_outputs(
             from controller.identification.plot import plot_bode  # matplotlib only when plots are asked for
 
             plot_bode(entry, case, f"fine stage through the bus, L_fx = {L_fx:g} m ({pacing.value})",
-                      out / f"bode_L_fx_{L_fx:.3f}.png")
+                      out / f"bode_L_fx_{L_fx:.3f}.png", units=SIGNAL_UNITS)
     if not args.no_plots and len(entries) > 1:
         from controller.identification.plot import plot_fig13
 
-        plot_fig13(entries, models, out / "fig13_g21.png")
+        plot_fig13(entries, models, out / "fig13_g21.png", units=SIGNAL_UNITS, tolerance=case.tolerance)
     report = {
         **common_report(config, ident, pacing, identified, cbus),
         "closed_loop": ident.closed_loop,

@@ -23,6 +23,7 @@ from controller.fidelity import FidelityCase, Tolerance, register, sampled_state
 TOLERANCE = Tolerance(max_db=1.0, max_deg=5.0, f_min_hz=1.0, f_max_hz=20.0)
 INPUTS = tuple(drive for _, drive in AXES.values())  # u_x, u_y [PWM#]
 OUTPUTS = tuple(position for position, _ in AXES.values())  # x_m, y_m [m]
+SIGNAL_UNITS = {**{name: "PWM#" for name in INPUTS}, **{name: "m" for name in OUTPUTS}}  # for the Bode plots' axes
 
 
 def axis_state_space(gain: float, time_constant_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

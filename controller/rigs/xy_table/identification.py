@@ -33,7 +33,7 @@ from controller.identification.run import Identified, IdentificationFailed, prog
 from controller.loop import ControlLoop, Outcome, Trace
 from controller.rig import Identification, StopRequested
 from controller.rigs.xy_table.config import AXES, XYControllerConfig, load_xy_controller_config, signal_scale
-from controller.rigs.xy_table.fidelity import INPUTS, OUTPUTS
+from controller.rigs.xy_table.fidelity import INPUTS, OUTPUTS, SIGNAL_UNITS
 
 log = logging.getLogger("canrig.identify")
 
@@ -199,7 +199,7 @@ def write_outputs(
 
         bias = ", ".join(f"{drive} {value:g}" for drive, value in ident.bias.items())
         plot_bode(entry, case, f"XY table axes through the bus, sliding at bias {bias} PWM# ({pacing.value})",
-                  out / "bode_axes.png")
+                  out / "bode_axes.png", units=SIGNAL_UNITS)
     report = {
         **common_report(config, ident, pacing, identified, cbus),
         "bias_pwm": ident.bias,
