@@ -4,7 +4,8 @@ For each feedrate it runs the servo alone, with friction compensation (alpha 0.5
 cross-coupling (nominal and +50 % gains) and with both, each as an emulator + controller pair
 over the bus, then writes the table of IAE / ITAE and the performance factors
 P = metric / metric(servo only), with P_cc * P_fc beside P_cc,fc (the paper's claim is that they
-are close), and plots the contour error around the circle for the four configurations.
+are close), and plots the contour error around the circle for every configuration (one figure
+per feedrate, a panel per alpha and cross-coupling gain).
 It imports neither side.
 """
 
@@ -12,11 +13,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from launcher.step import bus_arguments, run_pair
+from launcher.step import _env, bus_arguments, run_pair
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "xy_table"
 FEEDRATES_M_MIN = (0.88, 1.94)  # low and high, reconstructed (rigs/xy_table/controller.toml)
@@ -62,12 +64,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def run_file(out: Path, feedrate: float, configuration: Configuration) -> Path:
+    """Where the controller writes one run's results (JSON)."""
+    return out / f"run_{feedrate:g}_{configuration.name}.json"
+
+
 def run_configuration(args: argparse.Namespace, feedrate: float, configuration: Configuration, out: Path) -> dict:
     tag = f"{feedrate:g}_{configuration.name}"
     bus = bus_arguments(args.interface, args.channel)
     emulator_cmd = [sys.executable, "-m", "emulator", "--config", args.emulator_config, *bus]
     controller_cmd = [sys.executable, "-m", "controller.rigs.xy_table.cli", "--config", args.controller_config, *bus,
-                      "--feedrate", str(feedrate), *configuration.arguments(), "--results", str(out / f"run_{tag}.json"),
+                      "--feedrate", str(feedrate), *configuration.arguments(), "--results", str(run_file(out, feedrate, configuration)),
                       "--json"]
     done = run_pair(emulator_cmd, controller_cmd, out, tag)
     if done.returncode != 0 or not done.stdout.strip():
@@ -103,24 +110,12 @@ def markdown(table: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_contour_errors(results: dict[str, dict], feedrate: float, path: Path) -> None:
-    import matplotlib  # only when a plot is asked for
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    for name in ("servo", "fc0.5", "cc1", "cc1+fc0.5"):
-        r = results[name]
-        ax.plot(r["angle_deg"], [e * 1e6 for e in r["contour_error_m"]], label=name, linewidth=1)
-    for quadrant in (90, 180, 270):
-        ax.axvline(quadrant, color="grey", linewidth=0.5)
-    ax.set_xlabel("reference angle on the circle [deg]")
-    ax.set_ylabel("contour error [um]")
-    ax.set_title(f"XY table, circle r = {results['servo']['scenario']['radius_m'] * 1e3:g} mm at {feedrate:g} m/min")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+def plot_contour_errors(out: Path, feedrate: float, path: Path) -> None:
+    """Every configuration's contour error at one feedrate, drawn by the XY table's plot module
+    in a process of its own (this launcher imports neither side) from the runs' JSON."""
+    runs = [a for c in configurations()
+            for a in ("--run", f"{c.alpha:g}", f"{c.cross_coupling_factor or 0:g}", str(run_file(out, feedrate, c)))]
+    subprocess.run([sys.executable, "-m", "controller.rigs.xy_table.plot", "--out", str(path), *runs], check=True, env=_env())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -138,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
             "performance": performance_table(results),
         }
         if not args.no_plots:
-            plot_contour_errors(results, feedrate, out / f"contour_error_{feedrate:g}.png")
+            plot_contour_errors(out, feedrate, out / f"contour_error_{feedrate:g}.png")
     (out / "contour_table.json").write_text(json.dumps(table, indent=2) + "\n")
     (out / "contour_table.md").write_text(markdown(table))
     print(markdown(table), end="")

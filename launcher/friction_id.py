@@ -14,7 +14,7 @@ RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "xy_table"
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="canrig run friction-id", description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="results/friction_id", help="directory for the results and logs")
+    parser.add_argument("--out", default="results/friction_id", help="directory for the results, plot and logs")
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
     parser.add_argument("--controller-config", default=str(RIG_DIR / "controller.toml"))
     parser.add_argument("-i", "--interface", default="udp_multicast")
@@ -25,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     bus = bus_arguments(args.interface, args.channel)
     emulator_cmd = [sys.executable, "-m", "emulator", "--config", args.emulator_config, *bus]
     controller_cmd = [sys.executable, "-m", "controller.rigs.xy_table.friction_id_cli", "--config", args.controller_config,
-                      *bus, "--results", str(out / "friction_id.json"), "--json"]
+                      *bus, "--results", str(out / "friction_id.json"), "--plot", str(out / "friction_id.png"), "--json"]
     done = run_pair(emulator_cmd, controller_cmd, out, "friction_id")
     print(done.stdout, end="")
     return done.returncode

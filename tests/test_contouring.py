@@ -164,6 +164,7 @@ def test_friction_identification_through_the_bus_recovers_the_emulated_levels(tm
     done = subprocess.run([sys.executable, "-m", "launcher.friction_id", "--out", str(tmp_path)],
                           capture_output=True, text=True, env=env(), cwd=ROOT, timeout=600)
     assert done.returncode == 0, done.stderr
+    assert (tmp_path / "friction_id.png").stat().st_size > 20_000  # the fit's plot beside the JSON
     identified = json.loads(done.stdout)["identified"]
     with (RIG / "plant.toml").open("rb") as f:
         emulated = tomllib.load(f)

@@ -19,6 +19,9 @@ from controller.identification.plot import magnitude_label, plot_bode, plot_fig1
 from controller.identification.report import summary
 from controller.rigs.fine_stage.identification import SIGNAL_UNITS as FINE_STAGE_UNITS
 from controller.rigs.xy_table.fidelity import SIGNAL_UNITS as XY_UNITS
+from controller.rigs.xy_table.plot import (
+    configuration_label, plot_contour_error, plot_contour_table, plot_friction_id, run_label,
+)
 
 MIN_PNG_BYTES = 20_000  # a real figure, not an empty canvas
 
@@ -203,3 +206,115 @@ def test_fig13_has_g21_in_rad_per_newton_and_a_line_per_L_fx(tmp_path):
     assert ax_m.get_ylabel() == "|g21| [dB re 1 rad/N]" and ax_p.get_ylabel() == "phase of g21 [deg]"
     labels = legend_labels(ax_m)
     assert "L_fx = 0 m" in labels and "L_fx = 0.051 m" in labels and "checked band 1-100 Hz" in labels
+
+
+# --- the XY table: contour error and friction identification ----------------------------
+
+def contour_run(alpha: float, gains: dict | None, scale: float) -> dict:
+    angle = np.linspace(0.0, 360.0, 721)
+    error = scale * 1e-4 * (1 + np.abs(np.sin(np.radians(2 * angle))))
+    return {"scenario": {"radius_m": 0.01, "feedrate_m_s": 1.94 / 60, "duration_s": 1.94, "revolutions": 1.0},
+            "design": {"friction_alpha": alpha, "cross_coupling": gains},
+            "angle_deg": angle.tolist(), "contour_error_m": error.tolist(),
+            "metrics": {"iae_m_s": float(error.mean() * 1.94), "max_m": float(error.max()), "itae_m_s2": 0.0}}
+
+
+GAINS = {"proportional": 30000.0, "integral": 300000.0, "derivative": 0.0}
+
+
+def contour_runs() -> dict:
+    runs = {(0.0, None): contour_run(0.0, None, 1.0)}
+    for alpha in (0.5, 0.8):
+        runs[(alpha, None)] = contour_run(alpha, None, 1 - alpha / 2)
+        for factor in (1.0, 1.5):
+            runs[(0.0, factor)] = contour_run(0.0, GAINS, 0.6 / factor)
+            runs[(alpha, factor)] = contour_run(alpha, GAINS, 0.3 / factor)
+    return runs
+
+
+def test_contour_table_plot_has_a_panel_per_row_of_the_table(tmp_path):
+    path, size = png(tmp_path, "contour_error_1.94.png")
+    fig = plot_contour_table(contour_runs(), path)
+    assert size() > MIN_PNG_BYTES
+    assert len(fig.axes) == 4
+    assert sorted(ax.get_title() for ax in fig.axes) == [
+        f"friction compensation alpha {a:g}, cross-coupling gain x{f:g}" for a in (0.5, 0.8) for f in (1, 1.5)]
+    for ax in fig.axes:
+        names = [label.split(":")[0] for label in legend_labels(ax)]
+        assert names == ["servo only", "+ friction compensation", "+ cross-coupling", "both"]
+        assert list(ax.get_xticks()) == [0, 90, 180, 270, 360]
+        assert sorted(line.get_xdata()[0] for line in ax.lines if line.get_linestyle() == "--") == [90, 180, 270]
+    assert {ax.get_ylabel() for ax in fig.axes} == {"contour error [um]", ""}
+    assert {ax.get_xlabel() for ax in fig.axes} == {"reference angle on the circle [deg]", ""}
+    assert legend_labels(fig.axes[0])[0] == "servo only: IAE 0.317 mm s, max 200 um"
+    assert "1.94 m/min" in fig._suptitle.get_text() and "r = 10 mm" in fig._suptitle.get_text()
+    assert {"y reverses", "x reverses"} <= set(texts(fig))
+
+
+def test_contour_table_plot_is_drawn_from_the_runs_files_by_its_command(tmp_path):
+    import json
+    from controller.rigs.xy_table.plot import main
+
+    arguments = []
+    for (alpha, factor), run in contour_runs().items():
+        file = tmp_path / f"run_{alpha}_{factor}.json"
+        file.write_text(json.dumps(run))
+        arguments += ["--run", str(alpha), str(factor or 0), str(file)]
+    assert main(["--out", str(tmp_path / "table.png"), *arguments]) == 0
+    assert (tmp_path / "table.png").stat().st_size > MIN_PNG_BYTES
+
+
+@pytest.mark.parametrize("alpha, factor, label", [
+    (0.0, None, "servo only"), (0.5, None, "+ friction compensation (alpha 0.5)"),
+    (0.0, 1.5, "+ cross-coupling (gain x1.5)"), (0.8, 1.0, "both (alpha 0.8, cross-coupling x1)"),
+])
+def test_configurations_have_readable_names(alpha, factor, label):
+    assert configuration_label(alpha, factor) == label
+
+
+def test_one_runs_contour_plot_names_its_configuration(tmp_path):
+    path, size = png(tmp_path, "one.png")
+    run = contour_run(0.5, GAINS, 0.3)
+    fig = plot_contour_error(run, path)
+    assert size() > MIN_PNG_BYTES
+    (ax,) = fig.axes
+    assert ax.get_title().startswith("both (alpha 0.5; W_P 30000, W_I 300000, W_D 0): IAE")
+    assert run_label(contour_run(0.0, None, 1.0)["design"]) == "servo only"
+    assert ax.get_ylabel() == "contour error [um]" and ax.get_xlabel() == "reference angle on the circle [deg]"
+    assert list(ax.get_xticks()) == [0, 90, 180, 270, 360]
+
+
+def friction_results() -> dict:
+    levels = [40.0, 50.0, 60.0, 70.0]
+    identified = []
+    for axis, K, (c_pos, c_neg) in (("x", 2.745e-4, (20.0, 18.0)), ("y", 2.867e-4, (16.0, 13.0))):
+        for d, F_c in ((1, c_pos), (-1, c_neg)):
+            identified.append({"axis": axis, "direction": d, "stiction": 28.0, "coulomb": F_c, "gain": K,
+                               "velocities_m_s": [d * K * (u - F_c) for u in levels]})
+    model = {a: {"gain": 2.74e-4, "stiction_positive": 28.0, "stiction_negative": 28.0, "coulomb_positive": 20.0,
+                 "coulomb_negative": 18.0} for a in ("x", "y")}
+    return {"pacing": "lockstep", "identified": identified, "model": model,
+            "experiment": {"step_levels": levels, "ramp_rate_per_s": 20.0}}
+
+
+def test_friction_plot_has_the_points_the_fit_and_the_break_away_in_units(tmp_path):
+    path, size = png(tmp_path, "friction_id.png")
+    fig = plot_friction_id(friction_results(), path)
+    assert size() > MIN_PNG_BYTES
+    assert len(fig.axes) == 2
+    for ax, axis in zip(fig.axes, ("x", "y")):
+        assert ax.get_title().startswith(f"axis {axis}")
+        assert ax.get_xlabel() == "command u [PWM#]" and ax.get_ylabel() == "steady velocity v [mm/s]"
+        points = [line for line in ax.lines if line.get_marker() == "o"]
+        assert len(points) == 2  # both directions
+        u, v = points[0].get_xdata(), points[0].get_ydata()
+        fits = [line for line in ax.lines if line.get_linestyle() == "-" and line.get_color() == points[0].get_color()
+                and len(line.get_xdata()) > 2]
+        (fit,) = fits
+        assert np.interp(u, fit.get_xdata(), fit.get_ydata()) == pytest.approx(v)  # the fit runs through them
+        breakaway = sorted(line.get_xdata()[0] for line in ax.lines if line.get_linestyle() == ":")
+        assert breakaway == [-28.0, 28.0]
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert legend == ["controller's configured model", "fit v = K (u - F_c)", "measured steady velocity",
+                      "Coulomb level F_c (the fit at v = 0)", "break-away (stiction) F_s"]
+    assert any(t.startswith("+x: F_s = 28 PWM#\nF_c = 20.00 PWM#\nK = 0.2745 (mm/s)/PWM#") for t in texts(fig))

@@ -32,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--config", required=True, help="e.g. rigs/xy_table/controller.toml")
     parser.add_argument("--pacing", choices=[p.value for p in Pacing], default="lockstep")
     parser.add_argument("--results", help="write the results here (JSON)")
+    parser.add_argument("--plot", help="write the measured velocities and the fitted lines here (PNG)")
     parser.add_argument("--json", action="store_true", help="print the results as one JSON object on stdout")
     add_bus_arguments(parser)
     return parser
@@ -46,23 +47,31 @@ def main(argv: list[str] | None = None) -> int:
         return started
     config, bus, where = started
     stop.notifier.ready(f"identifying friction of {config.path.parent.name} on {where}")
+    experiment = FrictionExperiment()
     try:
-        identified = identify_all(config, ControllerBus(config, bus), Pacing(args.pacing), stop)
+        identified = identify_all(config, ControllerBus(config, bus), Pacing(args.pacing), stop, experiment)
     except RuntimeError as exc:
         return fail(PROGRAM, str(exc), EXIT_RUN_FAILED)
     finally:
         stop.notifier.stopping()
         bus.shutdown()
-    results = {"pacing": args.pacing, "identified": identified, "model": model_levels(config)}
+    results = {"pacing": args.pacing, "identified": identified, "model": model_levels(config),
+               "experiment": asdict(experiment)}  # the commands the velocities were measured at
     if args.results:
         write_json(args.results, results)
+    if args.plot:
+        from controller.rigs.xy_table.plot import plot_friction_id  # matplotlib only when a plot is asked for
+
+        plot_friction_id(results, args.plot)
     if args.json:
         print(json.dumps(results, sort_keys=True), flush=True)
     return EXIT_OK
 
 
-def identify_all(config: XYControllerConfig, cbus: ControllerBus, pacing: Pacing, stop: StopFlag) -> list[dict]:
-    experiment = FrictionExperiment()
+def identify_all(
+    config: XYControllerConfig, cbus: ControllerBus, pacing: Pacing, stop: StopFlag,
+    experiment: FrictionExperiment = FrictionExperiment(),
+) -> list[dict]:
     run_config = replace(config, scenario=replace(config.scenario, duration_s=experiment.duration_s()))
     count_m = {axis: signal_scale(config, config.sensors[pos].message, config.sensors[pos].signal)
                for axis, (pos, _) in AXES.items()}
