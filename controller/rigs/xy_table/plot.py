@@ -181,8 +181,8 @@ def plot_friction_id(results: Mapping, path: str | Path | None = None) -> Figure
             ax.text(0.97 if d > 0 else 0.03, 0.05 if d > 0 else 0.95,
                     f"{'+' if d > 0 else '-'}{axis}: F_s = {item['stiction']:.3g} PWM#\n"
                     f"F_c = {item['coulomb']:.2f} PWM#\nK = {item['gain'] * MM_S:.4g} (mm/s)/PWM#"
-                    + (f"\nconfigured: {configured['stiction_' + side]:g}, {configured['coulomb_' + side]:g}, "
-                       f"{configured['gain'] * MM_S:.4g}" if configured else ""),
+                    + (f"\nconfigured: F_s {configured['stiction_' + side]:g}, F_c {configured['coulomb_' + side]:g}, "
+                       f"K {configured['gain'] * MM_S:.4g}" if configured else ""),
                     transform=ax.transAxes, ha="right" if d > 0 else "left", va="bottom" if d > 0 else "top",
                     fontsize=8, color=colour, bbox={"boxstyle": "round", "fc": "white", "ec": colour, "alpha": 0.9})
         ax.axhline(0.0, color="k", lw=0.6)
