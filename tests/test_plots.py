@@ -175,8 +175,9 @@ def test_bode_plot_has_units_the_checked_band_and_the_verdict(tmp_path):
         assert ax.get_xlim()[0] < 1.0 and ax.get_xlim()[1] > 100.0  # the band's edges show
     assert legend_labels(magnitudes[0]) == [
         "checked band 1-100 Hz", "model (ZOH + loop delay)", "identified through the bus"]
-    verdicts = [ax.get_title().split("\n")[1] for ax in magnitudes]
-    assert all(v.startswith("worst in band: 0.172 dB") and v.endswith("limits 1 dB / 5 deg: passed") for v in verdicts)
+    headings = [ax.get_title().split("\n") for ax in magnitudes]
+    assert all(h[0].endswith(": passed (limits 1 dB / 5 deg)") and h[1].startswith("worst in band: 0.172 dB (")
+               for h in headings)
     assert all(ax.get_xlabel() == "frequency [Hz]" for ax in phases[-2:])
 
 

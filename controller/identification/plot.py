@@ -71,10 +71,10 @@ def _verdict(fidelity: Mapping | None, pair: str, tolerance: Tolerance | None) -
     checked = (fidelity or {}).get("pairs", {}).get(pair)
     if not checked:
         return None
-    limits = f"; limits {tolerance.max_db:g} dB / {tolerance.max_deg:g} deg" if tolerance else ""
-    return (f"worst in band: {checked['max_abs_db']:.3g} dB ({checked['at_hz_db']:g} Hz), "
-            f"{checked['max_abs_deg']:.3g} deg ({checked['at_hz_deg']:g} Hz){limits}: "
-            f"{'passed' if checked['passed'] else 'FAILED'}")
+    limits = f" (limits {tolerance.max_db:g} dB / {tolerance.max_deg:g} deg)" if tolerance else ""
+    return (f"{'passed' if checked['passed'] else 'FAILED'}{limits}\n"
+            f"worst in band: {checked['max_abs_db']:.3g} dB ({checked['at_hz_db']:g} Hz), "
+            f"{checked['max_abs_deg']:.3g} deg ({checked['at_hz_deg']:g} Hz)")
 
 
 def plot_bode(
@@ -107,7 +107,7 @@ def plot_bode(
         ax_p.semilogx(dense, curve, "k-", lw=1)
         ax_p.semilogx(f, _on_branch(data["phase_deg"], f, dense, curve), "o", color="tab:blue", ms=3.5)
         verdict = _verdict(entry.get("fidelity"), name, tolerance)
-        ax_m.set_title(name if verdict is None else f"{name}\n{verdict}", fontsize=9)  # above: covers no curve
+        ax_m.set_title(name if verdict is None else f"{name}: {verdict}", fontsize=9)  # above: covers no curve
         ax_m.set_ylabel(magnitude_label(out, inp, units))
         ax_p.set_ylabel("phase [deg]")
         if n == 0:  # the same three entries in every panel: once is enough
