@@ -92,7 +92,7 @@ def plot_step(trace, results: Mapping, path: str | Path | None = None, title: st
     final = x0 + step
     if band_m is not None:
         ax_x.axhspan((final - band_m) * UM, (final + band_m) * UM, color=BAND_COLOUR, alpha=0.2,
-                     label=f"settling band +-{band_m * UM:g} um ({band_m / abs(step) * 100:g} % of the step)")
+                     label=f"settling band +-{band_m * UM:g} um" + (f" ({band_m / abs(step) * 100:g} % of the step)" if step else ""))
     ax_x.plot(tau[shown], reference[shown] * UM, "k--", lw=1, label="reference")
     ax_x.plot(tau[shown], np.asarray(trace.measured["x_m"])[shown] * UM, color=X_COLOUR, lw=1.6, label="x measured")
     if "x_m" in trace.true:
