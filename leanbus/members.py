@@ -1,0 +1,178 @@
+"""Who is on a channel: one lock file per member in the channel's directory, named by its UDP port.
+
+    $LEANBUS_DIR or /tmp/leanbus-<uid>/   the root, mode 0700, one per user
+        <channel>/                        one directory per bus
+            <port>                        a member: its socket's port on 127.0.0.1, flock()ed while it lives
+
+A member holds an exclusive flock() on its file for as long as its bus is open; the kernel drops
+the lock when the process dies, however it dies. So a file whose lock can be taken belongs to
+nobody: whoever finds one (at join, and in a sender's sweep once a second) removes it. Senders
+re-list the directory when its mtime moves, checked at most once a millisecond, so a member
+that joins a running bus hears every frame sent from about a millisecond after it opened.
+"""
+
+from __future__ import annotations
+
+import errno
+import fcntl
+import os
+import re
+import tempfile
+import time
+from pathlib import Path
+
+CHECK_S = 0.001  # a sender looks at the directory's mtime at most this often
+SWEEP_S = 1.0  # and probes every member's lock this often (crashed members leave files)
+# A directory's mtime comes from a coarse clock (a jiffy): a change within that long after a
+# listing may not move it, so a listing that close to the mtime is repeated at the next check.
+MTIME_SLACK_NS = 50_000_000
+JOIN_ATTEMPTS = 50
+CHANNEL_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,99}")
+
+
+class ChannelError(ValueError):
+    """The channel cannot be used: a bad name, or a directory that is not ours."""
+
+
+def default_root() -> Path:
+    """Not $XDG_RUNTIME_DIR: a shell and a service of one user may disagree on it, and then
+    would not meet. LEANBUS_DIR moves every channel elsewhere."""
+    return Path(os.environ.get("LEANBUS_DIR") or Path(tempfile.gettempdir()) / f"leanbus-{os.getuid()}")
+
+
+def channel_directory(channel: str) -> Path:
+    """A channel name lives under the root; an absolute path is a directory of its own
+    (to share a bus between users, say: its parent must exist)."""
+    if channel.startswith("/"):
+        return Path(channel)
+    if not CHANNEL_NAME.fullmatch(channel):
+        raise ChannelError(f"bad leanbus channel name {channel!r}: letters, digits, '_', '.', '-'")
+    return default_root() / channel
+
+
+def _make_root(root: Path) -> None:
+    root.mkdir(mode=0o700, parents=True, exist_ok=True)
+    info = os.lstat(root)
+    if not os.path.isdir(root) or os.path.islink(root) or info.st_uid != os.getuid():
+        raise ChannelError(f"{root} is not a directory of this user's")
+
+
+class Membership:
+    """This bus's lock file in the channel directory, and the other members' ports."""
+
+    def __init__(self, channel: str, port: int) -> None:
+        self.directory = channel_directory(channel)
+        self.port = port
+        self._own_root = not channel.startswith("/")
+        self._path = self.directory / str(port)
+        self._lock_fd = -1
+        self._dir_fd = -1
+        self._mtime_ns = -1
+        self._listed_ns = 0
+        self._next_check = 0.0
+        self._next_sweep = 0.0
+        self.peers: tuple[int, ...] = ()
+
+    def join(self) -> None:
+        """Create and lock our file, clear out members that died, list the others."""
+        self._lock_fd = self._create_locked()
+        try:
+            self._dir_fd = os.open(self.directory, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+            self.sweep()
+            self._list()
+        except BaseException:
+            self.leave()
+            raise
+
+    def _create_locked(self) -> int:
+        """Our lock file, locked and still linked (a sweeper may unlink a stale file of our port
+        just as we open it; a leaver may remove the directory just as we enter it)."""
+        for _ in range(JOIN_ATTEMPTS):
+            if self._own_root:
+                _make_root(self.directory.parent)
+            self.directory.mkdir(mode=0o700, exist_ok=True)
+            try:
+                fd = os.open(self._path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
+            except FileNotFoundError:
+                continue
+            if self._lock(fd) and _same_file(fd, self._path):
+                return fd
+            os.close(fd)
+            time.sleep(0.001)
+        raise OSError(errno.EAGAIN, f"could not register in {self.directory}")
+
+    @staticmethod
+    def _lock(fd: int) -> bool:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return False
+        return True
+
+    def refresh(self, now: float) -> None:
+        """Re-list the members if the directory changed; sweep the dead once a second."""
+        self._next_check = now + CHECK_S
+        if now >= self._next_sweep:
+            self.sweep()
+        mtime = os.stat(self._dir_fd).st_mtime_ns
+        if mtime != self._mtime_ns or self._listed_ns - mtime < MTIME_SLACK_NS:
+            self._list()
+
+    def due(self, now: float) -> bool:
+        return now >= self._next_check
+
+    def _list(self) -> None:
+        self._mtime_ns = os.stat(self._dir_fd).st_mtime_ns
+        self._listed_ns = time.time_ns()
+        self.peers = tuple(int(name) for name in os.listdir(self._dir_fd) if name.isdigit() and int(name) != self.port)
+
+    def sweep(self) -> None:
+        """Remove the files of members whose lock is free: their process is gone."""
+        self._next_sweep = time.monotonic() + SWEEP_S
+        for name in os.listdir(self._dir_fd):
+            if name.isdigit() and int(name) != self.port:
+                _remove_if_dead(self.directory / name)
+
+    def forget(self, port: int) -> None:
+        self.peers = tuple(p for p in self.peers if p != port)
+
+    def leave(self) -> None:
+        """Our file goes (unlinked before the lock drops), then the directories if now empty."""
+        if self._lock_fd >= 0:
+            if _same_file(self._lock_fd, self._path):
+                self._path.unlink(missing_ok=True)
+            os.close(self._lock_fd)
+            self._lock_fd = -1
+        if self._dir_fd >= 0:
+            os.close(self._dir_fd)
+            self._dir_fd = -1
+        _rmdir_if_empty(self.directory)
+        if self._own_root:
+            _rmdir_if_empty(self.directory.parent)
+        self.peers = ()
+
+
+def _same_file(fd: int, path: Path) -> bool:
+    try:
+        return os.stat(path).st_ino == os.fstat(fd).st_ino
+    except FileNotFoundError:
+        return False
+
+
+def _remove_if_dead(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+    except FileNotFoundError:
+        return
+    try:
+        if Membership._lock(fd) and _same_file(fd, path):
+            path.unlink(missing_ok=True)
+    finally:
+        os.close(fd)
+
+
+def _rmdir_if_empty(path: Path) -> None:
+    try:
+        path.rmdir()
+    except OSError:
+        pass  # not empty (another member), already gone, or not ours to remove
