@@ -103,6 +103,8 @@ class LeanBus(BusABC):
     def send(self, msg: Message, timeout: float | None = None) -> None:
         """Send at once, or queue while batching. `timeout` is accepted and unused: a loopback
         send does not wait for its receivers (a full receiver drops, as on SocketCAN)."""
+        if self._is_shutdown:
+            raise can.CanOperationError("leanbus: cannot send on a bus that is shut down")
         if msg.is_fd and self._can_protocol is not CanProtocol.CAN_FD:
             raise can.CanOperationError("cannot send a CAN FD frame on a leanbus opened with fd=False")
         stamp = time.time()

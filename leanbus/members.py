@@ -6,7 +6,8 @@
 
 A member holds an exclusive flock() on its file for as long as its bus is open; the kernel drops
 the lock when the process dies, however it dies. So a file whose lock can be taken belongs to
-nobody: whoever finds one (at join, and in a sender's sweep once a second) removes it. Senders
+nobody: whoever finds one removes it (a sender sweeps its channel once a second; a joiner sweeps
+every channel under the root, so a killed run's directory does not outlive the next run). Senders
 re-list the directory when its mtime moves, checked at most once a millisecond, so a member
 that joins a running bus hears every frame sent from about a millisecond after it opened.
 """
@@ -79,6 +80,8 @@ class Membership:
         try:
             self._dir_fd = os.open(self.directory, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
             self.sweep()
+            if self._own_root:
+                _sweep_other_channels(self.directory)
             self._list()
         except BaseException:
             self.leave()
@@ -169,6 +172,17 @@ def _remove_if_dead(path: Path) -> None:
             path.unlink(missing_ok=True)
     finally:
         os.close(fd)
+
+
+def _sweep_other_channels(ours: Path) -> None:
+    """Channels whose members were all killed leave a directory nobody joins again: the
+    next member of any channel clears them (a joiner racing us retries, see _create_locked)."""
+    for directory in ours.parent.iterdir():
+        if directory != ours and directory.is_dir() and not directory.is_symlink():
+            for member in directory.iterdir():
+                if member.name.isdigit():
+                    _remove_if_dead(member)
+            _rmdir_if_empty(directory)
 
 
 def _rmdir_if_empty(path: Path) -> None:
