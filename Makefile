@@ -6,11 +6,12 @@
 #   make friction-id - identify the XY table's friction through the bus, results/friction_id
 #   make identify-xy - identify the XY table's axes through the bus against K/(s(tau s + 1)), results/identify_xy
 #   make test-vcan - the integration suite on real SocketCAN (vcan0), in a VM if this kernel has none
+#   make benchmark-bus - the lean bus's per-frame cost and round trip beside the raw socket floor and udp_multicast
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test test-vcan install benchmark identify identify-xy contour friction-id
+.PHONY: run test test-vcan install benchmark benchmark-bus identify identify-xy contour friction-id
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -43,3 +44,6 @@ test-vcan: install
 
 benchmark: install
 	$(BIN)/python benchmarks/loop_benchmark.py
+
+benchmark-bus: install
+	$(BIN)/python benchmarks/leanbus_benchmark.py

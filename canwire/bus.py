@@ -2,8 +2,9 @@
 
 Precedence, as python-can itself resolves it: command-line flags, then the
 CAN_INTERFACE / CAN_CHANNEL environment variables, then python-can's config file.
-Where none names an interface, `socketcan` on `vcan0` if this kernel has it, else
-python-can's `udp_multicast` on loopback, which crosses processes on a machine without CAN.
+Where none names an interface, `socketcan` on `vcan0` if this kernel has it, else the lean
+bus (`leanbus`, this repository's python-can interface), which crosses processes on a machine
+without CAN. python-can's `udp_multicast` still works through the same flags (`--port` too).
 """
 
 from __future__ import annotations
@@ -16,8 +17,11 @@ import can
 import can.util
 
 VCAN_CHANNEL = "vcan0"
+LEAN_INTERFACE = "leanbus"
+LEAN_CHANNEL = "canrig"  # a run that may overlap another passes a channel of its own
 # python-can's own IPv4 default group; a run that may overlap another passes its own port too.
 DEFAULT_UDP_GROUP = "239.74.163.2"
+DEFAULT_CHANNELS = {"socketcan": VCAN_CHANNEL, LEAN_INTERFACE: LEAN_CHANNEL}
 
 
 class BusOpenError(RuntimeError):
@@ -34,13 +38,13 @@ def resolve_bus_config(
     """The bus settings after flags, environment, config file and our fallback."""
     given = {k: v for k, v in {"interface": interface, "channel": channel, "port": port}.items() if v}
     if not _configured_interface(given):
-        given["interface"] = "socketcan" if has_vcan() else "udp_multicast"
+        given["interface"] = "socketcan" if has_vcan() else LEAN_INTERFACE
     try:
         config = dict(can.util.load_config(config=given))
     except can.CanInterfaceNotImplementedError as exc:
         raise BusOpenError(f"bad CAN bus configuration: {exc}") from None
     if not config.get("channel"):
-        config["channel"] = VCAN_CHANNEL if config["interface"] == "socketcan" else DEFAULT_UDP_GROUP
+        config["channel"] = DEFAULT_CHANNELS.get(config["interface"], DEFAULT_UDP_GROUP)
     return config
 
 
@@ -75,3 +79,20 @@ def fresh_udp_bus(rng: random.Random | None = None) -> tuple[str, int]:
     rng = rng or random.SystemRandom()
     group = f"239.{rng.randint(1, 254)}.{rng.randint(1, 254)}.{rng.randint(1, 254)}"
     return group, rng.randint(20000, 60000)
+
+
+def fresh_lean_channel(rng: random.Random | None = None) -> str:
+    """A lean-bus channel name no other run uses: the channel alone isolates a run."""
+    rng = rng or random.SystemRandom()
+    return f"canrig-{os.getpid()}-{rng.getrandbits(40):010x}"
+
+
+def fresh_bus_arguments(interface: str = LEAN_INTERFACE) -> list[str]:
+    """Daemon flags for a bus of one run's own: a fresh lean channel, or a fresh multicast
+    group and port for udp_multicast; other interfaces (socketcan's vcan0) get no channel."""
+    if interface == LEAN_INTERFACE:
+        return ["--interface", interface, "--channel", fresh_lean_channel()]
+    if interface == "udp_multicast":
+        group, port = fresh_udp_bus()
+        return ["--interface", interface, "--channel", group, "--port", str(port)]
+    return ["--interface", interface]

@@ -16,6 +16,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from canwire.bus import LEAN_INTERFACE
 from launcher.step import bus_arguments, run_pair
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "xy_table"
@@ -57,8 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
     parser.add_argument("--controller-config", default=str(RIG_DIR / "controller.toml"))
     parser.add_argument("--no-plots", action="store_true")
-    parser.add_argument("-i", "--interface", default="udp_multicast")
-    parser.add_argument("-c", "--channel", help="bus channel (default: a fresh multicast group and port per run)")
+    parser.add_argument("-i", "--interface", default=LEAN_INTERFACE)
+    parser.add_argument("-c", "--channel", help="bus channel (default: a fresh one per run)")
     return parser
 
 

@@ -7,6 +7,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from canwire.bus import LEAN_INTERFACE
 from launcher.step import bus_arguments, run_pair
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "xy_table"
@@ -17,8 +18,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="results/friction_id", help="directory for the results and logs")
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
     parser.add_argument("--controller-config", default=str(RIG_DIR / "controller.toml"))
-    parser.add_argument("-i", "--interface", default="udp_multicast")
-    parser.add_argument("-c", "--channel", help="bus channel (default: a fresh multicast group and port)")
+    parser.add_argument("-i", "--interface", default=LEAN_INTERFACE)
+    parser.add_argument("-c", "--channel", help="bus channel (default: a fresh one)")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

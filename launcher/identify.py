@@ -1,6 +1,6 @@
 """canrig-identify: identify the emulated rig through the bus, emulator and controller as two processes.
 
-Starts the emulator daemon on a bus of its own (a fresh udp_multicast group and port unless
+Starts the emulator daemon on a bus of its own (a fresh lean-bus channel unless
 told otherwise), runs canrig-identify-controller against it (every option after the
 launcher's own goes to it), stops the emulator with SIGTERM, and exits with the
 controller's status. It imports neither side.
@@ -13,8 +13,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from canwire.bus import fresh_udp_bus
-from launcher.step import EMULATOR_STOP_TIMEOUT_S, RIG_DIR, _env, wait_until_ready
+from canwire.bus import LEAN_INTERFACE
+from launcher.step import EMULATOR_STOP_TIMEOUT_S, RIG_DIR, _env, bus_arguments, wait_until_ready
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -26,8 +26,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--command-delay", type=float, help="lockstep: emulator's command delay after SYNC, s")
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
     parser.add_argument("--config", default=str(RIG_DIR / "identify.toml"), help="identification config")
-    parser.add_argument("-i", "--interface", default="udp_multicast")
-    parser.add_argument("-c", "--channel", help="bus channel (default: a fresh multicast group and port)")
+    parser.add_argument("-i", "--interface", default=LEAN_INTERFACE)
+    parser.add_argument("-c", "--channel", help="bus channel (default: a fresh one)")
     return parser
 
 
@@ -35,10 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     args, passthrough = build_parser().parse_known_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    bus = ["--interface", args.interface] + (["--channel", args.channel] if args.channel else [])
-    if args.interface == "udp_multicast" and not args.channel:
-        group, port = fresh_udp_bus()
-        bus += ["--channel", group, "--port", str(port)]
+    bus = bus_arguments(args.interface, args.channel)
     common = ["--pacing", args.pacing] + (["--period", str(args.period)] if args.period else [])
     emulator_cmd = [sys.executable, "-m", "emulator", "--config", args.emulator_config, *bus, *common,
                     "--results", str(out / "emulator.json")]

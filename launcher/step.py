@@ -1,7 +1,7 @@
 """canrig-step: the fine-stage step scenario, emulator and controller as two OS processes.
 
 For each virtual actuation point L_fx it starts the emulator daemon, runs the controller
-daemon against it on a bus of their own (a fresh udp_multicast group unless told
+daemon against it on a bus of their own (a fresh lean-bus channel unless told
 otherwise), stops the emulator with SIGTERM, and prints one JSON object with the metrics.
 It imports neither side: it only starts their console entry points.
 """
@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from canwire.bus import fresh_udp_bus
+from canwire.bus import LEAN_INTERFACE, fresh_bus_arguments
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "fine_stage"
 PAPER_L_FX = (0.0, 0.033, 0.051)  # CoR-driven, between, CoG-driven (paper 000, section 5)
@@ -36,18 +36,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--command-delay", type=float, help="lockstep: emulator's command delay after SYNC, s")
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
     parser.add_argument("--controller-config", default=str(RIG_DIR / "controller.toml"))
-    parser.add_argument("-i", "--interface", default="udp_multicast")
-    parser.add_argument("-c", "--channel", help="bus channel (default: a fresh multicast group and port per run)")
+    parser.add_argument("-i", "--interface", default=LEAN_INTERFACE)
+    parser.add_argument("-c", "--channel", help="bus channel (default: a fresh one per run)")
     return parser
 
 
 def bus_arguments(interface: str, channel: str | None) -> list[str]:
-    """The bus flags of one run: a fresh multicast group and port unless a channel is given."""
-    bus = ["--interface", interface] + (["--channel", channel] if channel else [])
-    if interface == "udp_multicast" and not channel:
-        group, port = fresh_udp_bus()
-        bus += ["--channel", group, "--port", str(port)]
-    return bus
+    """The bus flags of one run: a fresh channel (a multicast group and port for
+    udp_multicast) unless a channel is given."""
+    return ["--interface", interface, "--channel", channel] if channel else fresh_bus_arguments(interface)
 
 
 def wait_until_ready(log_path: Path, emulator: subprocess.Popen) -> None:

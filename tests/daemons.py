@@ -14,12 +14,29 @@ from pathlib import Path
 import can
 import numpy as np
 
-from canwire.bus import fresh_udp_bus
+from canwire.bus import LEAN_INTERFACE, fresh_lean_channel, fresh_udp_bus
 
 ROOT = Path(__file__).resolve().parent.parent
 RIGS = ROOT / "rigs"
 STOP_TIMEOUT_S = 15.0
 EMULATOR_READY = "emulating"  # the emulator's log line once its bus is open
+
+
+@dataclass(frozen=True)
+class LeanChannel:
+    """A lean-bus channel of the test's own (canrig's default bus where there is no vcan0)."""
+
+    channel: str
+
+    @classmethod
+    def fresh(cls) -> "LeanChannel":
+        return cls(fresh_lean_channel())
+
+    def args(self) -> list[str]:
+        return ["--interface", LEAN_INTERFACE, "--channel", self.channel]
+
+    def open(self) -> can.BusABC:
+        return can.Bus(interface=LEAN_INTERFACE, channel=self.channel)
 
 
 @dataclass(frozen=True)
@@ -51,7 +68,7 @@ class SocketCanBus:
         return can.Bus(interface="socketcan", channel=self.channel)
 
 
-AnyBus = UdpBus | SocketCanBus
+AnyBus = LeanChannel | UdpBus | SocketCanBus
 
 
 def env() -> dict[str, str]:
@@ -100,7 +117,7 @@ def run_pair(tmp: Path, *controller_args: str, rig: str = "fine_stage", emulator
     The controller starts once the emulator listens, so that no SYNC goes unheard (the nodes
     must answer within the controller's startup timeout, and a slow machine is slow to import).
     """
-    bus = bus or UdpBus.fresh()
+    bus = bus or LeanChannel.fresh()
     tmp.mkdir(parents=True, exist_ok=True)
     emulator = start_emulator(bus, tmp, rig, *emulator_args)
     try:

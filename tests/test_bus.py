@@ -6,7 +6,7 @@ import can
 import pytest
 
 from canwire import bus as canbus
-from canwire.bus import BusOpenError, fresh_udp_bus, open_bus, resolve_bus_config
+from canwire.bus import BusOpenError, fresh_bus_arguments, fresh_lean_channel, fresh_udp_bus, open_bus, resolve_bus_config
 
 
 @pytest.fixture(autouse=True)
@@ -18,10 +18,14 @@ def no_ambient_config(monkeypatch, tmp_path):
     monkeypatch.setattr(can, "rc", {})
 
 
-def test_fallback_is_udp_multicast_without_vcan(monkeypatch):
+def test_fallback_is_the_lean_bus_without_vcan(monkeypatch):
     monkeypatch.setattr(canbus, "has_vcan", lambda channel="vcan0": False)
-    config = resolve_bus_config()
-    assert config["interface"] == "udp_multicast" and config["channel"] == canbus.DEFAULT_UDP_GROUP
+    assert resolve_bus_config() == {"interface": "leanbus", "channel": canbus.LEAN_CHANNEL}
+    assert resolve_bus_config(channel="mine") == {"interface": "leanbus", "channel": "mine"}
+
+
+def test_udp_multicast_keeps_its_default_group():
+    assert resolve_bus_config(interface="udp_multicast")["channel"] == canbus.DEFAULT_UDP_GROUP
 
 
 def test_fallback_is_socketcan_vcan0_where_the_kernel_has_it(monkeypatch):
@@ -61,3 +65,21 @@ def test_unknown_interface_and_missing_channel_are_one_line_errors():
 
 def test_fresh_buses_differ():
     assert len({fresh_udp_bus() for _ in range(20)}) == 20
+    assert len({fresh_lean_channel() for _ in range(20)}) == 20
+
+
+def test_fresh_bus_arguments_isolate_a_run_on_each_interface():
+    lean = fresh_bus_arguments()
+    assert lean[:3] == ["--interface", "leanbus", "--channel"] and lean != fresh_bus_arguments()
+    udp = fresh_bus_arguments("udp_multicast")
+    assert udp[:3] == ["--interface", "udp_multicast", "--channel"] and udp[4] == "--port"
+    assert fresh_bus_arguments("socketcan") == ["--interface", "socketcan"]  # vcan0: one shared bus
+
+
+def test_a_lean_bus_opens_from_the_resolved_config(monkeypatch, tmp_path):
+    monkeypatch.setenv("LEANBUS_DIR", str(tmp_path / "lean"))
+    monkeypatch.setattr(canbus, "has_vcan", lambda channel="vcan0": False)
+    config = resolve_bus_config(channel=fresh_lean_channel())
+    with open_bus(config) as a, open_bus(config) as b:
+        a.send(can.Message(arbitration_id=0x80, is_extended_id=False, data=[1, 2]))
+        assert bytes(b.recv(10.0).data) == b"\x01\x02"

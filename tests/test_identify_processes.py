@@ -14,7 +14,7 @@ import sys
 import numpy as np
 import pytest
 
-from daemons import ROOT, UdpBus, env, one_delay_stands_for, start_emulator, stop, wait_for_line, EMULATOR_READY
+from daemons import ROOT, LeanChannel, env, one_delay_stands_for, start_emulator, stop, wait_for_line, EMULATOR_READY
 
 pytestmark = pytest.mark.processes
 IDENTIFY_TOML = ROOT / "rigs" / "fine_stage" / "identify.toml"
@@ -29,7 +29,7 @@ def wrap_deg(angle: np.ndarray) -> np.ndarray:
 @pytest.fixture(scope="module")
 def identified(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("identify")
-    bus = UdpBus.fresh()
+    bus = LeanChannel.fresh()
     emulator = start_emulator(bus, tmp)
     try:
         wait_for_line(tmp / "emulator.log", EMULATOR_READY, 120.0, emulator)
@@ -73,7 +73,7 @@ def test_each_pair_within_1_db_and_5_deg_of_the_paper_at_1_10_100_hz(identified,
 
 def test_closed_loop_identification_through_the_bus_meets_the_tolerance(tmp_path):
     """Around the step scenario's PIDs the indirect estimate still recovers the plant (L_fx = 0.051)."""
-    bus = UdpBus.fresh()
+    bus = LeanChannel.fresh()
     emulator = start_emulator(bus, tmp_path)
     try:
         wait_for_line(tmp_path / "emulator.log", EMULATOR_READY, 120.0, emulator)

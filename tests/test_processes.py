@@ -1,4 +1,4 @@
-"""Both daemons as separate OS processes on a udp_multicast bus of their own.
+"""Both daemons as separate OS processes on a bus of their own (a lean-bus channel; one test on udp_multicast).
 
 These are the integration tests: real processes, a real python-can bus crossing them,
 the README's entry points. Assertions are on results, never on wall-clock durations.
@@ -19,6 +19,7 @@ from canwire.codec import BusCodec, load_dbc
 from canwire.crc8 import crc8_sae_j1850
 from daemons import (
     ROOT,
+    LeanChannel,
     UdpBus,
     controller_command,
     env,
@@ -37,7 +38,7 @@ from daemons import (
 pytestmark = pytest.mark.processes
 SHORT = ("--duration", "0.4")
 JUNK_SPACING_S = 0.004
-REALTIME_PERIOD_S = 0.004  # 250 Hz: what this 2-core machine holds over udp_multicast (README "Timing")
+REALTIME_PERIOD_S = 0.004  # 250 Hz: what this 2-core machine held over udp_multicast (README "Timing")
 
 
 def metrics(results: dict, source: str = "true") -> dict:
@@ -74,6 +75,18 @@ def test_lockstep_runs_are_bit_identical(tmp_path):
     assert traces[0] == traces[1]
 
 
+def test_lockstep_run_is_bit_identical_over_udp_multicast(tmp_path):
+    """python-can's udp_multicast still carries both daemons through the same flags
+    (--channel GROUP --port P), and the transport changes nothing in the run."""
+    traces = []
+    for name, bus in (("lean", LeanChannel.fresh()), ("udp", UdpBus.fresh())):
+        run = run_pair(tmp_path / name, *SHORT, "--L-fx", "0.051", "--trace", str(tmp_path / f"{name}.csv"), bus=bus)
+        assert run.returncode == 0, run.stderr
+        assert run.controller["frames"]["errors_total"] == 0
+        traces.append((tmp_path / f"{name}.csv").read_bytes())
+    assert traces[0] == traces[1]
+
+
 def test_second_dbc_variant_needs_no_code_change(tmp_path):
     """Other IDs (extended), byte order (Motorola), factors and names: only the rig config differs."""
     main = run_pair(tmp_path / "main", "--L-fx", "0.033")
@@ -104,7 +117,7 @@ def test_precompensator_matches_thrust_distribution_at_the_same_virtual_point(tm
 
 
 def test_sigint_stops_the_emulator_cleanly(tmp_path):
-    emulator = start_emulator(UdpBus.fresh(), tmp_path)
+    emulator = start_emulator(LeanChannel.fresh(), tmp_path)
     wait_for_line(tmp_path / "emulator.log", "emulating")
     assert stop(emulator, signal.SIGINT) == 0
     assert read_json(tmp_path / "emulator.json")["sync_count"] == 0
@@ -113,7 +126,7 @@ def test_sigint_stops_the_emulator_cleanly(tmp_path):
 
 def test_a_dbc_edit_on_one_side_only_is_caught(tmp_path):
     """The emulator on the variant DBC, the controller on the main one: nothing valid arrives."""
-    bus = UdpBus.fresh()
+    bus = LeanChannel.fresh()
     emulator = start_emulator(bus, tmp_path, "fine_stage_variant")
     try:
         done = subprocess.run(
@@ -130,7 +143,7 @@ def test_a_dbc_edit_on_one_side_only_is_caught(tmp_path):
 
 
 def test_sigterm_stops_the_controller_cleanly(tmp_path):
-    bus = UdpBus.fresh()
+    bus = LeanChannel.fresh()
     emulator = start_emulator(bus, tmp_path)
     log = tmp_path / "controller.log"
     try:
@@ -150,7 +163,7 @@ def test_sigterm_stops_the_controller_cleanly(tmp_path):
 
 
 def test_killed_emulator_is_detected_and_the_controller_stops(tmp_path):
-    bus = UdpBus.fresh()
+    bus = LeanChannel.fresh()
     emulator = start_emulator(bus, tmp_path, "fine_stage", "--pacing", "realtime", "--period", str(REALTIME_PERIOD_S))
     log = tmp_path / "controller.log"
     controller = subprocess.Popen(
@@ -174,7 +187,7 @@ def test_bad_frames_from_a_third_node_change_nothing(tmp_path):
     clean = run_pair(tmp_path / "clean", *SHORT, "--trace", str(tmp_path / "clean.csv"))
     assert clean.returncode == 0, clean.stderr
 
-    bus = UdpBus.fresh()
+    bus = LeanChannel.fresh()
     (tmp_path / "dirty").mkdir()
     emulator = start_emulator(bus, tmp_path / "dirty")
     controller = subprocess.Popen(

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from canwire.systemd import SystemdNotifier
-from daemons import EMULATOR_READY, ROOT, RIGS, UdpBus, env, read_json, start_emulator, stop, wait_for_line
+from daemons import EMULATOR_READY, ROOT, RIGS, AnyBus, LeanChannel, env, read_json, start_emulator, stop, wait_for_line
 
 UNITS = ROOT / "systemd"
 
@@ -74,7 +74,7 @@ def test_emulator_daemon_notifies_ready_feeds_the_watchdog_and_says_stopping(tmp
     path, sock = notify_socket
     environment = {**env(), "NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "400000"}
     command = [sys.executable, "-m", "emulator", "--config", str(RIGS / "fine_stage" / "emulator.toml"),
-               *UdpBus.fresh().args(), "--pacing", "realtime"]
+               *LeanChannel.fresh().args(), "--pacing", "realtime"]
     emulator = subprocess.Popen(command, stderr=open(tmp_path / "emulator.log", "w"), env=environment, cwd=ROOT)
     try:
         first = messages(sock, "READY=1")
@@ -106,7 +106,7 @@ def test_unit_files_pass_systemd_analyze_verify(tmp_path):
     assert f"{ROOT}/rigs/%i/emulator.toml" in emulator_unit and (RIGS / "fine_stage" / "emulator.toml").exists()
 
 
-def unit_command(unit: str, rig: str, state_dir: Path, bus: UdpBus) -> list[str]:
+def unit_command(unit: str, rig: str, state_dir: Path, bus: AnyBus) -> list[str]:
     """A unit's ExecStart for instance `rig`, as installed in /opt/canrig but pointed at this
     checkout, its interpreter and `state_dir`, on `bus` instead of vcan0, in lockstep."""
     line = next(l for l in (UNITS / unit).read_text().splitlines() if l.startswith("ExecStart="))
@@ -121,7 +121,7 @@ def unit_command(unit: str, rig: str, state_dir: Path, bus: UdpBus) -> list[str]
 @pytest.mark.processes
 @pytest.mark.parametrize(("rig", "controller"), [("fine_stage", "canrig-controller"), ("xy_table", "canrig-contour-controller")])
 def test_the_controller_unit_runs_each_rigs_controller(tmp_path, rig, controller):
-    bus = UdpBus.fresh()
+    bus = LeanChannel.fresh()
     emulator = start_emulator(bus, tmp_path, rig)
     try:
         wait_for_line(tmp_path / "emulator.log", EMULATOR_READY, 120.0, emulator)

@@ -35,6 +35,7 @@ from daemons import (
     RIGS,
     Run,
     SocketCanBus,
+    UdpBus,
     controller_command,
     cycles_missed_in,
     env,
@@ -185,7 +186,7 @@ def _emcy_names(db) -> set[str]:
 
 def test_lockstep_on_vcan_is_bit_identical_to_udp_multicast(lockstep, tmp_path):
     """The transport must not matter: the same run over the host's udp_multicast bus."""
-    reference = run_pair(tmp_path, *LOCKSTEP, "--trace", str(tmp_path / "trace.csv"), timeout_s=HANG_S)
+    reference = run_pair(tmp_path, *LOCKSTEP, "--trace", str(tmp_path / "trace.csv"), bus=UdpBus.fresh(), timeout_s=HANG_S)
     assert reference.returncode == 0, reference.stderr
     assert lockstep.trace_path.read_bytes() == (tmp_path / "trace.csv").read_bytes()
     assert lockstep.run.controller["metrics"] == reference.controller["metrics"]
