@@ -16,15 +16,11 @@ from can import BusABC, CanProtocol, Message
 from can.typechecking import AutoDetectedConfig, CanFilters
 
 from leanbus import wire
-from leanbus.members import ChannelError, Membership, default_root
+from leanbus.members import LOOPBACK, ChannelError, Membership, default_root
 
 log = logging.getLogger(__name__)
 
 DEFAULT_CHANNEL = "lean0"
-LOOPBACK = "127.0.0.1"
-# A receiver that falls behind loses frames once this is full (as a SocketCAN socket does);
-# the kernel caps it at net.core.rmem_max and doubles it for its own bookkeeping.
-RECEIVE_BUFFER_BYTES = 4 << 20
 
 
 class LeanBus(BusABC):
@@ -38,6 +34,10 @@ class LeanBus(BusABC):
     :param receive_own_messages: also receive what this bus sends (is_rx False), as SocketCAN can.
     :param fd: accept CAN FD frames (default); without, sending one raises and received ones are dropped.
     :param batch: queue every send until :meth:`flush_tx_buffer` (see :meth:`batch` for a burst at a time).
+    :param receive_buffer: the socket's receive buffer in bytes (candump's -r). By default the
+        kernel's (net.core.rmem_default, as a SocketCAN socket has: 256 frames here): a
+        receiver that falls behind loses the oldest frames rather than working through seconds
+        of stale ones. A recorder that must not lose a frame asks for more.
     :param can_filters: python-can filters, applied in software by BusABC.
     """
 
@@ -48,6 +48,7 @@ class LeanBus(BusABC):
         receive_own_messages: bool = False,
         fd: bool = True,
         batch: bool = False,
+        receive_buffer: int | None = None,
         **kwargs: Any,
     ) -> None:
         channel = str(channel or DEFAULT_CHANNEL)
@@ -65,7 +66,7 @@ class LeanBus(BusABC):
         self._tag = wire.channel_tag(channel)
         self._tail = wire.tail(self._tag)
         self._buffer = bytearray(wire.MAX_DATAGRAM)
-        self._sock = self._open_socket()
+        self._sock = self._open_socket(receive_buffer)
         self._port: int = self._sock.getsockname()[1]
         self._poller = _Poller(self._sock)
         try:
@@ -75,13 +76,19 @@ class LeanBus(BusABC):
             self._sock.close()
             raise can.CanInitializationError(f"leanbus channel {channel!r}: {exc}") from exc
         self.channel_info = f"leanbus channel {channel} ({self._members.directory})"
-        super().__init__(channel, can_filters=can_filters, **kwargs)
+        try:
+            super().__init__(channel, can_filters=can_filters, **kwargs)
+        except BaseException:
+            self._members.leave()
+            self._sock.close()
+            raise
 
     @staticmethod
-    def _open_socket() -> socket.socket:
+    def _open_socket(receive_buffer: int | None) -> socket.socket:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
+            if receive_buffer:
+                _set_receive_buffer(sock, int(receive_buffer))
             sock.bind((LOOPBACK, 0))
             sock.setblocking(False)  # recv waits in poll(); loopback sends never block
         except OSError as exc:
@@ -111,7 +118,8 @@ class LeanBus(BusABC):
         if self._always_batch or self._batch_depth:
             self._queue(wire.encode_frame(msg), stamp)
         else:
-            self._transmit(wire.encode_one(msg, stamp, self._next_seq(), self._tail))
+            self._seq = (self._seq + 1) & 0xFF
+            self._transmit(wire.encode_one(msg, stamp, self._seq, self._tail))
 
     @contextmanager
     def batch(self) -> Iterator[LeanBus]:
@@ -154,11 +162,11 @@ class LeanBus(BusABC):
         if members.due(now):
             members.refresh(now)
         failed: list[str] = []
-        for port in members.peers:
+        for address in members.peers:
             try:
-                self._sock.sendto(datagram, (LOOPBACK, port))
+                self._sock.sendto(datagram, address)
             except OSError as exc:
-                failed.append(f"port {port}: {exc}")
+                failed.append(f"port {address[1]}: {exc}")
         if self._receive_own:
             self._sock.sendto(datagram, (LOOPBACK, self._port))
         if failed:
@@ -170,7 +178,7 @@ class LeanBus(BusABC):
         if self._pending:
             return self._pending.popleft(), False
         try:
-            size, own = self._read()
+            size, own = self._read_own() if self._receive_own else (self._sock.recv_into(self._buffer), False)
         except BlockingIOError:
             received = self._wait_and_read(timeout)
             if received is None:
@@ -188,14 +196,12 @@ class LeanBus(BusABC):
         if timeout == 0 or not self._poller.wait(timeout):
             return None
         try:
-            return self._read()
+            return self._read_own() if self._receive_own else (self._sock.recv_into(self._buffer), False)
         except BlockingIOError:
             return None
 
-    def _read(self) -> tuple[int, bool]:
+    def _read_own(self) -> tuple[int, bool]:
         """One datagram into the buffer: its size, and whether this bus sent it."""
-        if not self._receive_own:
-            return self._sock.recv_into(self._buffer), False
         size, (_host, port) = self._sock.recvfrom_into(self._buffer)
         return size, port == self._port
 
@@ -255,17 +261,20 @@ class LeanBus(BusABC):
         return [{"interface": "leanbus", "channel": entry.name} for entry in sorted(root.iterdir()) if entry.is_dir()]
 
 
+def _set_receive_buffer(sock: socket.socket, size: int) -> None:
+    """As candump -r: past net.core.rmem_max where allowed (CAP_NET_ADMIN), else up to it."""
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUFFORCE, size)
+    except (PermissionError, AttributeError):
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+
+
 class _Poller:
-    """Wait for one socket to become readable: poll() where there is one, else select()."""
+    """Wait for one socket to become readable. select(), not poll(): poll() counts in whole
+    milliseconds (rounded up), and a 1 kHz loop's recv(0.0002) must not sleep 1 ms."""
 
     def __init__(self, sock: socket.socket) -> None:
-        self._sock = sock
-        self._poll = select.poll() if hasattr(select, "poll") else None
-        if self._poll is not None:
-            self._poll.register(sock, select.POLLIN)
+        self._fds = [sock.fileno()]
 
     def wait(self, timeout: float | None) -> bool:
-        if self._poll is None:
-            return bool(select.select([self._sock], [], [], timeout)[0])
-        # poll() counts in milliseconds and rounds up, so a short timeout never spins
-        return bool(self._poll.poll(None if timeout is None else timeout * 1000.0))
+        return bool(select.select(self._fds, [], [], timeout)[0])

@@ -16,11 +16,14 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import logging
 import os
 import re
 import tempfile
 import time
 from pathlib import Path
+
+log = logging.getLogger(__name__)
 
 CHECK_S = 0.001  # a sender looks at the directory's mtime at most this often
 SWEEP_S = 1.0  # and probes every member's lock this often (crashed members leave files)
@@ -28,6 +31,7 @@ SWEEP_S = 1.0  # and probes every member's lock this often (crashed members leav
 # listing may not move it, so a listing that close to the mtime is repeated at the next check.
 MTIME_SLACK_NS = 50_000_000
 JOIN_ATTEMPTS = 50
+LOOPBACK = "127.0.0.1"
 CHANNEL_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,99}")
 
 
@@ -72,7 +76,7 @@ class Membership:
         self._listed_ns = 0
         self._next_check = 0.0
         self._next_sweep = 0.0
-        self.peers: tuple[int, ...] = ()
+        self.peers: tuple[tuple[str, int], ...] = ()  # the other members' addresses
 
     def join(self) -> None:
         """Create and lock our file, clear out members that died, list the others."""
@@ -127,7 +131,11 @@ class Membership:
     def _list(self) -> None:
         self._mtime_ns = os.stat(self._dir_fd).st_mtime_ns
         self._listed_ns = time.time_ns()
-        self.peers = tuple(int(name) for name in os.listdir(self._dir_fd) if name.isdigit() and int(name) != self.port)
+        ports = (int(name) for name in os.listdir(self._dir_fd) if name.isdigit())
+        peers = tuple((LOOPBACK, port) for port in ports if port != self.port)
+        if peers != self.peers:
+            log.debug("leanbus %s: members %s", self.directory.name, [port for _, port in peers])
+        self.peers = peers
 
     def sweep(self) -> None:
         """Remove the files of members whose lock is free: their process is gone."""
@@ -135,9 +143,6 @@ class Membership:
         for name in os.listdir(self._dir_fd):
             if name.isdigit() and int(name) != self.port:
                 _remove_if_dead(self.directory / name)
-
-    def forget(self, port: int) -> None:
-        self.peers = tuple(p for p in self.peers if p != port)
 
     def leave(self) -> None:
         """Our file goes (unlinked before the lock drops), then the directories if now empty."""
@@ -169,6 +174,7 @@ def _remove_if_dead(path: Path) -> None:
         return
     try:
         if Membership._lock(fd) and _same_file(fd, path):
+            log.debug("leanbus: removing %s (its member is gone)", path)
             path.unlink(missing_ok=True)
     finally:
         os.close(fd)

@@ -47,8 +47,7 @@ ONE_CLASSIC = struct.Struct(">BBBHIB")
 ONE_FD = struct.Struct(">BBBHIBB")
 STAMP = struct.Struct(">d")
 TAIL = struct.Struct(">I4s")
-STAMP_TAIL = struct.Struct(">dI4s")
-TRAILER_MIN = STAMP_TAIL.size
+STAMP_TAIL = struct.Struct(">dI4s")  # a one-frame datagram's trailer
 
 
 class WireError(ValueError):
@@ -95,11 +94,14 @@ def encode_frame(msg: can.Message) -> bytes:
 
 def encode_one(msg: can.Message, stamp: float, seq: int, tail_bytes: bytes) -> bytes:
     """A whole datagram carrying one frame."""
+    data = msg.data
+    if msg.is_remote_frame or len(data) != msg.dlc:
+        data = _payload(msg)
     if msg.is_fd:
         head = ONE_FD.pack(VERSION, OP_DATA, seq, 1, _can_id(msg), msg.dlc | CANFD_FRAME, _fd_flags(msg))
     else:
         head = ONE_CLASSIC.pack(VERSION, OP_DATA, seq, 1, _can_id(msg), msg.dlc)
-    return head + _payload(msg) + STAMP.pack(stamp) + tail_bytes
+    return head + data + STAMP.pack(stamp) + tail_bytes
 
 
 def encode_batch(frames: Sequence[bytes], stamps: Sequence[float], seq: int, tail_bytes: bytes) -> bytes:
@@ -136,17 +138,23 @@ def decode(buf: bytes | bytearray, size: int, tag: int, channel: str) -> list[ca
 
 
 def _decode_one(buf: bytes | bytearray, size: int, tag: int, channel: str) -> list[can.Message] | None:
-    """The common case in one unpack: one classic frame with our trailer (None: not that case)."""
+    """The common case in two unpacks: one classic frame with our trailer (None: not that case)."""
     version, op, _seq, count, can_id, length = ONE_CLASSIC.unpack_from(buf, 0)
     if count != 1 or version != VERSION or op != OP_DATA or length > 8:
         return None
     end = ONE_CLASSIC.size if can_id & CAN_RTR_FLAG else ONE_CLASSIC.size + length
-    if size != end + TRAILER_MIN or buf[size - 4:size] != MAGIC:
+    if size != end + STAMP_TAIL.size:
         return None
-    stamp, their_tag, _ = STAMP_TAIL.unpack_from(buf, end)
+    stamp, their_tag, magic = STAMP_TAIL.unpack_from(buf, end)
+    if magic != MAGIC:
+        return None
     if their_tag != tag:
         return []
-    return [_message(can_id, length, -1, buf[ONE_CLASSIC.size:end], stamp, channel)]
+    extended = bool(can_id & CAN_EFF_FLAG)
+    error = bool(can_id & CAN_ERR_FLAG)
+    return [can.Message(timestamp=stamp, arbitration_id=can_id & (CAN_EFF_MASK if extended or error else CAN_SFF_MASK),
+                        is_extended_id=extended, is_remote_frame=bool(can_id & CAN_RTR_FLAG), is_error_frame=error,
+                        channel=channel, dlc=length, data=buf[ONE_CLASSIC.size:end])]
 
 
 def _frames(buf: bytes | bytearray, size: int, count: int) -> tuple[list[tuple[int, int, int, bytes | bytearray]], int]:

@@ -116,13 +116,33 @@ def test_no_message_means_none_after_the_timeout(pair):
 
 
 def test_many_frames_arrive_in_order_both_ways(pair):
+    """In bursts of 200: a receiver's socket holds what the kernel's default buffer holds
+    (256 frames here, as a SocketCAN socket), and drops past that."""
     bus1, bus2 = pair
     for sender, receiver in ((bus1, bus2), (bus2, bus1)):
-        for k in range(400):
-            sender.send(can.Message(arbitration_id=k & 0x7FF, is_extended_id=False, data=k.to_bytes(2, "big")))
-        got = [receiver.recv(TIMEOUT) for _ in range(400)]
-        assert [int.from_bytes(m.data, "big") for m in got] == list(range(400))
+        got = []
+        for start in range(0, 2000, 200):
+            for k in range(start, start + 200):
+                sender.send(can.Message(arbitration_id=k & 0x7FF, is_extended_id=False, data=k.to_bytes(2, "big")))
+            got += [receiver.recv(TIMEOUT) for _ in range(200)]
+        assert [int.from_bytes(m.data, "big") for m in got] == list(range(2000))
         assert receiver.recv(QUIET) is None
+
+
+def receive_buffer_of(bus: can.BusABC) -> int:
+    with socket.socket(fileno=os.dup(bus.fileno())) as view:
+        return view.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+
+
+def test_a_big_receive_buffer_holds_a_long_burst(channel):
+    with can.Bus(interface="leanbus", channel=channel) as sender, \
+            can.Bus(interface="leanbus", channel=channel, receive_buffer=16 << 20) as receiver:
+        count = min(3000, receive_buffer_of(receiver) // 1024)  # a queued frame takes ~830 bytes here
+        if count <= 256:
+            pytest.skip("net.core.rmem_max caps the buffer and this process may not pass it (not root)")
+        for k in range(count):
+            sender.send(can.Message(arbitration_id=0x100, is_extended_id=False, data=k.to_bytes(2, "big")))
+        assert [int.from_bytes(receiver.recv(TIMEOUT).data, "big") for _ in range(count)] == list(range(count))
 
 
 def test_timestamps_are_the_senders_and_monotonic(pair):
@@ -473,6 +493,13 @@ def test_bad_channel_names_are_refused_in_one_line():
         assert "\n" not in str(refused.value)
 
 
+def test_receive_buffer_is_the_kernels_unless_asked(channel):
+    with can.Bus(interface="leanbus", channel=channel) as default, \
+            can.Bus(interface="leanbus", channel=channel, receive_buffer=1 << 20) as big:
+        assert receive_buffer_of(default) == int(Path("/proc/sys/net/core/rmem_default").read_text())
+        assert receive_buffer_of(big) > receive_buffer_of(default)
+
+
 def test_python_can_finds_the_interface_and_its_channels(pair, channel):
     assert "leanbus" in can.VALID_INTERFACES
     assert {"interface": "leanbus", "channel": channel} in can.detect_available_configs(interfaces=["leanbus"])
@@ -552,7 +579,10 @@ def test_can_logger_records_a_canrig_run_and_cantools_decodes_every_frame(tmp_pa
     from daemons import LeanChannel, run_pair
 
     log = tmp_path / "run.log"
-    logger = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "leanbus", "-c", channel, "-f", str(log)],
+    # A recorder that must not lose a frame asks for a big socket buffer (as candump -r does):
+    # lockstep runs as fast as the CPU goes, and a loaded machine may stall the logger a while.
+    logger = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "leanbus", "-c", channel, "-f", str(log),
+                               "--bus-kwargs", f"receive_buffer={16 << 20}"],
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env())
     try:
         wait_for_members(channel, 1, logger)
