@@ -1,12 +1,13 @@
 """canrig loop benchmark: how well the 1 kHz loop keeps time here, against baselines of the same run.
 
 Not a test: it asserts nothing and prints figures. Both daemons run as two OS processes on a
-fresh udp_multicast group and port per run, first with realtime pacing, then with lockstep pacing. The
-baselines, measured in the same run so the figures can be read on a noisy shared machine:
-a time.sleep absolute-deadline loop with no bus (the floor of realtime pacing here), and a bare
-python-can udp_multicast ping-pong between two processes (no codec, no physics).
+fresh bus per run (a lean-bus channel, or with --interface udp_multicast a fresh group and port),
+first with realtime pacing, then with lockstep pacing. The baselines, measured in the same run so
+the figures can be read on a noisy shared machine: a time.sleep absolute-deadline loop with no
+bus (the floor of realtime pacing here), and a bare python-can ping-pong between two processes
+on the same interface (no codec, no physics).
 
-    python benchmarks/loop_benchmark.py [--period 0.001] [--realtime-seconds 10] [--json] [--output FILE]
+    python benchmarks/loop_benchmark.py [--interface leanbus] [--period 0.001] [--realtime-seconds 10] [--json]
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ sys.path.insert(0, str(ROOT))  # run from a checkout without an install, too
 
 import can  # noqa: E402
 
-from canwire.bus import fresh_udp_bus  # noqa: E402
+from canwire.bus import LEAN_INTERFACE, fresh_bus_arguments  # noqa: E402
 from controller.evaluation.metrics import distribution  # noqa: E402
 from launcher.step import _env as child_env  # noqa: E402
 
@@ -54,7 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--pings", type=int, default=3000, help="ping-pong round trips (default 3000)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     parser.add_argument("--output", help="also write the JSON here")
-    parser.add_argument("--echo", metavar="GROUP:PORT", help=argparse.SUPPRESS)  # the ping-pong's far side
+    parser.add_argument("--interface", choices=(LEAN_INTERFACE, "udp_multicast"), default=LEAN_INTERFACE,
+                        help="the bus both daemons and the ping-pong use (default leanbus)")
+    parser.add_argument("--echo", metavar="BUS_JSON", help=argparse.SUPPRESS)  # the ping-pong's far side
     return parser
 
 
@@ -96,14 +99,20 @@ def sleep_floor(period: float, seconds: float) -> dict | None:
     return distribution(lateness)
 
 
-def open_udp(where: str) -> can.BusABC:
-    group, port = where.rsplit(":", 1)
-    return can.Bus(interface="udp_multicast", channel=group, port=int(port))
+def fresh_bus(interface: str) -> str:
+    """A bus of this run's own, as the JSON of its can.Bus arguments (for the echo's command line)."""
+    flags = fresh_bus_arguments(interface)
+    config = {flag.lstrip("-"): value for flag, value in zip(flags[::2], flags[1::2])}
+    return json.dumps({k: int(v) if k == "port" else v for k, v in config.items()})
+
+
+def open_bus(where: str) -> can.BusABC:
+    return can.Bus(**json.loads(where))
 
 
 def echo(where: str) -> int:
-    """The ping-pong's far side (on GROUP:PORT): answer every ping with a pong of the same data."""
-    bus = open_udp(where)
+    """The ping-pong's far side: answer every ping with a pong of the same data."""
+    bus = open_bus(where)
     try:
         while True:
             msg = bus.recv(timeout=0.1)
@@ -116,7 +125,7 @@ def echo(where: str) -> int:
 
 
 def ping(bus: can.BusABC, data: bytes) -> float | None:
-    """Round trip of one ping to its pong, or None; our own pings come back too and are skipped."""
+    """Round trip of one ping to its pong, or None; udp_multicast hands us our own pings too: skipped."""
     start = time.perf_counter()
     bus.send(can.Message(arbitration_id=PING_ID, data=data, is_extended_id=False))
     while (left := start + PING_TIMEOUT_S - time.perf_counter()) > 0:
@@ -126,11 +135,11 @@ def ping(bus: can.BusABC, data: bytes) -> float | None:
     return None
 
 
-def ping_pong(count: int, warmup: int = 100) -> dict:
+def ping_pong(count: int, interface: str, warmup: int = 100) -> dict:
     """Round trip of one frame to a second process and back, bare python-can, no codec."""
-    where = "%s:%d" % fresh_udp_bus()
+    where = fresh_bus(interface)
     with child([sys.executable, str(Path(__file__).resolve()), "--echo", where]):
-        bus = open_udp(where)
+        bus = open_bus(where)
         try:
             if not any(ping(bus, b"\xff\xff") is not None for _ in range(30)):  # wait for the echo to be up
                 raise RuntimeError("ping-pong: the echo process never answered")
@@ -141,11 +150,9 @@ def ping_pong(count: int, warmup: int = 100) -> dict:
     return {"round_trip_s": distribution(answered), "lost": len(rtts) - len(answered)}
 
 
-def run_pair(pacing: str, period: float, duration: float, workdir: Path) -> tuple[dict, dict]:
+def run_pair(pacing: str, period: float, duration: float, workdir: Path, interface: str) -> tuple[dict, dict]:
     """Emulator and controller on a fresh bus; the controller's and the emulator's results."""
-    group, port = fresh_udp_bus()
-    common = ["--interface", "udp_multicast", "--channel", group, "--port", str(port), "--pacing", pacing,
-              "--period", str(period), "--log-level", "WARNING"]
+    common = [*fresh_bus_arguments(interface), "--pacing", pacing, "--period", str(period), "--log-level", "WARNING"]
     emulator_json, emulator_log, controller_log = (workdir / f"{name}_{pacing}.{ext}" for name, ext in
                                                    (("emulator", "json"), ("emulator", "log"), ("controller", "log")))
     emulator_config, controller_config = TIMING_CONFIGS[pacing]
@@ -214,11 +221,11 @@ def table(report: dict) -> str:
     lost = base["ping_pong"]["lost"]
     verdict = {True: "matches", False: "DIFFERS", None: "n/a"}[check["matches"]]
     return "\n".join([
-        f"canrig loop benchmark: period {report['period_s'] * 1e3:g} ms, {m['cpus']} CPUs,"
+        f"canrig loop benchmark: {report['interface']}, period {report['period_s'] * 1e3:g} ms, {m['cpus']} CPUs,"
         f" load {m['load_average']}, Python {m['python']}",
         "baseline (no codec, no physics)",
         dist_line("sleep-only loop lateness", base["sleep_loop_lateness_s"]),
-        dist_line("udp_multicast ping-pong round trip", base["ping_pong"]["round_trip_s"]) + (f"  ({lost} lost)" if lost else ""),
+        dist_line(f"{report['interface']} ping-pong round trip", base["ping_pong"]["round_trip_s"]) + (f"  ({lost} lost)" if lost else ""),
         f"realtime: {rt['cycles']} cycles, {outcome(rt)}",
         dist_line("SYNC lateness", rt["sync_lateness_s"]),
         dist_line("cycle busy time", rt["busy_s"]),
@@ -238,12 +245,13 @@ def benchmark(args: argparse.Namespace) -> dict:
     if args.realtime_seconds < 10:
         print("loop_benchmark: note: realtime scenario under 10 s; p99 and max are less telling", file=sys.stderr)
     floor = sleep_floor(args.period, args.floor_seconds)
-    pings = ping_pong(args.pings)
+    pings = ping_pong(args.pings, args.interface)
     with tempfile.TemporaryDirectory(prefix="canrig-bench-") as tmp:
-        rt_results, rt_emulator = run_pair("realtime", args.period, args.realtime_seconds, Path(tmp))
-        ls_results, _ = run_pair("lockstep", args.period, args.lockstep_seconds, Path(tmp))
+        rt_results, rt_emulator = run_pair("realtime", args.period, args.realtime_seconds, Path(tmp), args.interface)
+        ls_results, _ = run_pair("lockstep", args.period, args.lockstep_seconds, Path(tmp), args.interface)
     realtime = realtime_figures(rt_results, rt_emulator)
     return {
+        "interface": args.interface,
         "period_s": args.period,
         "machine": {"cpus": os.cpu_count(), "load_average": [round(x, 2) for x in os.getloadavg()],
                     "python": sys.version.split()[0]},
@@ -260,9 +268,9 @@ def _exit_on_sigterm(signum: int, _frame: object) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
     if args.echo:
         return echo(args.echo)
-    signal.signal(signal.SIGTERM, _exit_on_sigterm)
     try:
         report = benchmark(args)
     except KeyboardInterrupt:
