@@ -150,11 +150,7 @@ def _decode_one(buf: bytes | bytearray, size: int, tag: int, channel: str) -> li
         return None
     if their_tag != tag:
         return []
-    extended = bool(can_id & CAN_EFF_FLAG)
-    error = bool(can_id & CAN_ERR_FLAG)
-    return [can.Message(timestamp=stamp, arbitration_id=can_id & (CAN_EFF_MASK if extended or error else CAN_SFF_MASK),
-                        is_extended_id=extended, is_remote_frame=bool(can_id & CAN_RTR_FLAG), is_error_frame=error,
-                        channel=channel, dlc=length, data=buf[ONE_CLASSIC.size:end])]
+    return [_message(can_id, length, -1, buf[ONE_CLASSIC.size:end], stamp, channel)]
 
 
 def _frames(buf: bytes | bytearray, size: int, count: int) -> tuple[list[tuple[int, int, int, bytes | bytearray]], int]:
