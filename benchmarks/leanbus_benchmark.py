@@ -31,6 +31,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from contextlib import ExitStack
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -125,14 +126,18 @@ def fresh_where(kind: str) -> str:
 # ---- per-frame cost --------------------------------------------------------------------------
 
 
-def per_frame(loop: Callable[[int], None], frames: int, repeats: int) -> dict:
-    loop(min(frames, 500))  # warm up
-    costs = []
+def round_robin(loops: dict[str, Callable[[int], None]], frames: int, repeats: int) -> dict:
+    """Each loop once per repetition, in turn, so a load that drifts during the run hits all
+    of them alike; min and median per frame over the repetitions."""
+    for loop in loops.values():
+        loop(min(frames, 500))  # warm up
+    costs: dict[str, list[float]] = {key: [] for key in loops}
     for _ in range(repeats):
-        start = time.perf_counter()
-        loop(frames)
-        costs.append((time.perf_counter() - start) / frames)
-    return {"min_s": min(costs), "median_s": statistics.median(costs)}
+        for key, loop in loops.items():
+            start = time.perf_counter()
+            loop(frames)
+            costs[key].append((time.perf_counter() - start) / frames)
+    return {key: {"min_s": min(c), "median_s": statistics.median(c)} for key, c in costs.items()}
 
 
 def raw_loop(a: RawSocket, b: RawSocket) -> Callable[[int], None]:
@@ -170,24 +175,20 @@ def burst_loop(a: can.BusABC, b: can.BusABC, burst: int) -> Callable[[int], None
 
 
 def per_frame_figures(frames: int, repeats: int) -> dict:
-    figures = {}
-    with tempfile.TemporaryDirectory(prefix="leanbus-bench-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="leanbus-bench-") as tmp, ExitStack() as stack:
+        loops = {}
         for kind in ("udp", "unix"):
             a, b = raw_pair(kind, Path(tmp))
-            try:
-                figures[f"raw_{kind}_floor"] = per_frame(raw_loop(a, b), frames, repeats)
-            finally:
-                a.close(), b.close()
-    for kind in ("leanbus", "udp_multicast"):
-        where = fresh_where(kind)
-        a, b = open_bus(kind, where), open_bus(kind, where)
-        try:
-            figures[kind] = per_frame(bus_loop(a, b, own_echo=kind == "udp_multicast"), frames, repeats)
+            stack.callback(a.close), stack.callback(b.close)
+            loops[f"raw_{kind}_floor"] = raw_loop(a, b)
+        for kind in ("leanbus", "udp_multicast"):
+            where = fresh_where(kind)
+            a, b = open_bus(kind, where), open_bus(kind, where)
+            stack.callback(a.shutdown), stack.callback(b.shutdown)
+            loops[kind] = bus_loop(a, b, own_echo=kind == "udp_multicast")
             if kind == "leanbus":
-                figures["leanbus_batch7"] = per_frame(burst_loop(a, b, 7), frames, repeats)
-        finally:
-            a.shutdown(), b.shutdown()
-    return figures
+                loops["leanbus_batch7"] = burst_loop(a, b, 7)
+        return round_robin(loops, frames, repeats)
 
 
 # ---- ping-pong between two processes ---------------------------------------------------------
@@ -224,25 +225,41 @@ def distribution(samples: list[float]) -> dict:
             "max_s": ordered[-1], "count": len(ordered)}
 
 
-def ping_pong(kind: str, pings: int, tmp: Path) -> dict:
+PING_ROUNDS = 10  # the pings of each transport, in this many interleaved rounds
+
+
+def ping_pongs(kinds: tuple[str, ...], pings: int, tmp: Path) -> dict:
+    """Every transport's echo up at once, then the pings in rounds, transport after transport."""
+    with ExitStack() as stack:
+        pingers = {kind: _pinger(kind, tmp, stack) for kind in kinds}
+        for ping, _ in pingers.values():
+            for i in range(WARMUP_PINGS):
+                ping(i)
+        rtts: dict[str, list[float | None]] = {kind: [] for kind in kinds}
+        cpu = dict.fromkeys(kinds, 0.0)
+        for _ in range(PING_ROUNDS):
+            for kind, (ping, _) in pingers.items():
+                start = time.process_time()
+                rtts[kind] += [ping(i) for i in range(pings // PING_ROUNDS)]
+                cpu[kind] += time.process_time() - start
+    return {kind: _ping_figures(rtts[kind], cpu[kind]) for kind in kinds}
+
+
+def _pinger(kind: str, tmp: Path, stack: ExitStack) -> Pinger:
     where = str(tmp / "echo") if kind == "unix" else ("127.0.0.1" if kind == "udp" else fresh_where(kind))
     child = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--echo", kind, where],
                              stdout=subprocess.PIPE, text=True)
-    try:
-        far = json.loads(child.stdout.readline())
-        ping, close = _raw_pinger(kind, far, tmp) if kind in ("udp", "unix") else _bus_pinger(kind, where)
-        try:
-            rtts = [ping(i) for i in range(WARMUP_PINGS)]
-            cpu = time.process_time()
-            rtts = [ping(i) for i in range(pings)]
-            cpu = (time.process_time() - cpu) / pings
-        finally:
-            close()
-    finally:
-        child.terminate()
-        child.wait()
+    stack.callback(child.wait)
+    stack.callback(child.terminate)
+    far = json.loads(child.stdout.readline())
+    ping, close = _raw_pinger(kind, far, tmp) if kind in ("udp", "unix") else _bus_pinger(kind, where)
+    stack.callback(close)
+    return ping, close
+
+
+def _ping_figures(rtts: list[float | None], cpu_s: float) -> dict:
     answered = [r for r in rtts if r is not None]
-    return {**distribution(answered), "lost": len(rtts) - len(answered), "pinger_cpu_per_ping_s": cpu}
+    return {**distribution(answered), "lost": len(rtts) - len(answered), "pinger_cpu_per_ping_s": cpu_s / len(rtts)}
 
 
 Pinger = tuple[Callable[[int], float | None], Callable[[], None]]  # one round trip, and the clean-up
@@ -326,8 +343,7 @@ def benchmark(args: argparse.Namespace) -> dict:
     load_before = [round(x, 2) for x in os.getloadavg()]
     per = per_frame_figures(args.frames, args.repeats)
     with tempfile.TemporaryDirectory(prefix="leanbus-bench-") as tmp:
-        pongs = {kind: ping_pong(kind, args.pings, Path(tmp))
-                 for kind in ("udp", "unix", "leanbus", "udp_multicast")}
+        pongs = ping_pongs(("udp", "unix", "leanbus", "udp_multicast"), args.pings, Path(tmp))
     return {
         "machine": {"cpus": os.cpu_count(), "load_before": load_before,
                     "load_after": [round(x, 2) for x in os.getloadavg()],

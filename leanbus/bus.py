@@ -36,8 +36,9 @@ class LeanBus(BusABC):
     :param batch: queue every send until :meth:`flush_tx_buffer` (see :meth:`batch` for a burst at a time).
     :param receive_buffer: the socket's receive buffer in bytes (candump's -r). By default the
         kernel's (net.core.rmem_default, as a SocketCAN socket has: 256 frames here): a
-        receiver that falls behind loses the oldest frames rather than working through seconds
-        of stale ones. A recorder that must not lose a frame asks for more.
+        receiver that falls behind has at most that many frames queued (what comes while it
+        is full is dropped), not seconds of stale ones. A recorder that must not lose a frame
+        asks for more.
     :param can_filters: python-can filters, applied in software by BusABC.
     """
 
