@@ -120,7 +120,7 @@ class Membership:
         """Re-list the members if the directory changed; sweep the dead once a second."""
         self._next_check = now + CHECK_S
         if now >= self._next_sweep:
-            self.sweep()
+            self.sweep([str(port) for _, port in self.peers])  # those we send to; joiners list all
         mtime = os.stat(self._dir_fd).st_mtime_ns
         if mtime != self._mtime_ns or self._listed_ns - mtime < MTIME_SLACK_NS:
             self._list()
@@ -137,12 +137,12 @@ class Membership:
             log.debug("leanbus %s: members %s", self.directory.name, [port for _, port in peers])
         self.peers = peers
 
-    def sweep(self) -> None:
-        """Remove the files of members whose lock is free: their process is gone."""
+    def sweep(self, names: list[str] | None = None) -> None:
+        """Remove the files (all, or `names`) of members whose lock is free: their process is gone."""
         self._next_sweep = time.monotonic() + SWEEP_S
-        for name in os.listdir(self._dir_fd):
+        for name in os.listdir(self._dir_fd) if names is None else names:
             if name.isdigit() and int(name) != self.port:
-                _remove_if_dead(self.directory / name)
+                _remove_if_dead(self._dir_fd, name, self.directory)
 
     def leave(self) -> None:
         """Our file goes (unlinked before the lock drops), then the directories if now empty."""
@@ -167,15 +167,16 @@ def _same_file(fd: int, path: Path) -> bool:
         return False
 
 
-def _remove_if_dead(path: Path) -> None:
+def _remove_if_dead(dir_fd: int, name: str, directory: Path) -> None:
+    """Opened relative to the directory's descriptor: half the cost of a path (a sender pays this)."""
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+        fd = os.open(name, os.O_RDONLY | os.O_CLOEXEC, dir_fd=dir_fd)
     except FileNotFoundError:
         return
     try:
-        if Membership._lock(fd) and _same_file(fd, path):
-            log.debug("leanbus: removing %s (its member is gone)", path)
-            path.unlink(missing_ok=True)
+        if Membership._lock(fd) and _same_file(fd, directory / name):
+            log.debug("leanbus: removing %s (its member is gone)", directory / name)
+            (directory / name).unlink(missing_ok=True)
     finally:
         os.close(fd)
 
@@ -185,9 +186,16 @@ def _sweep_other_channels(ours: Path) -> None:
     next member of any channel clears them (a joiner racing us retries, see _create_locked)."""
     for directory in ours.parent.iterdir():
         if directory != ours and directory.is_dir() and not directory.is_symlink():
-            for member in directory.iterdir():
-                if member.name.isdigit():
-                    _remove_if_dead(member)
+            try:
+                dir_fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+            except FileNotFoundError:
+                continue
+            try:
+                for name in os.listdir(dir_fd):
+                    if name.isdigit():
+                        _remove_if_dead(dir_fd, name, directory)
+            finally:
+                os.close(dir_fd)
             _rmdir_if_empty(directory)
 
 
