@@ -8,12 +8,13 @@ Design, and why:
 
 - **Transport: one UDP socket per bus on 127.0.0.1, a datagram sent to each other member.**
   A sender never addresses itself, so no process receives, or is woken by, its own frames
-  (SocketCAN's default). AF_UNIX datagram sockets cost the same here (send + receive within
-  2 %, see benchmarks/leanbus_benchmark.py) and would detect dead peers for free, but the
-  kernel queues at most net.unix.max_dgram_qlen datagrams per receiver (10 on this machine,
-  512 where systemd sets it): a burst of 11 unbatched frames to a receiver still waking up
-  blocks the sender or loses frames (measured: 12-frame bursts lost 4 %). A UDP receiver
-  queues what its buffer holds (4 MiB asked for) and senders never wait, as on SocketCAN.
+  (SocketCAN's default). AF_UNIX datagram sockets are a little cheaper (1-2 us per frame, see
+  benchmarks/leanbus_benchmark.py) and would detect dead peers for free, but the kernel
+  queues at most net.unix.max_dgram_qlen datagrams per receiver (10 on this machine, 512
+  where systemd sets it): a burst of 11 unbatched frames to a receiver still waking up
+  blocks the sender or loses frames (measured: in 12-frame bursts, 4-8 % of non-blocking
+  sends failed). A UDP receiver queues what its buffer holds (256 frames by default, more on
+  request) and senders never wait, as on SocketCAN.
 - **Membership: a directory per channel with one flock()ed file per member, named by its
   port** (members.py). Two channels are two directories, so they never hear each other;
   a crashed member's file is found (its lock is free) and removed by the next sender's sweep.
