@@ -22,7 +22,7 @@ from pathlib import Path
 
 import can
 
-from canwire.bus import fresh_udp_bus, open_bus, resolve_bus_config
+from canwire.bus import LEAN_INTERFACE, fresh_lean_channel, fresh_udp_bus, open_bus, resolve_bus_config
 from controller.evaluation.metrics import distribution
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -185,11 +185,14 @@ def floor_loop(bus_config: dict, period: float, seconds: float) -> dict:
 
 
 def bus_config_for(interface: str | None) -> dict:
-    """A fresh bus of `interface` (udp_multicast: a fresh group and port), as resolve_bus_config gives it."""
-    group, port = fresh_udp_bus()
-    if interface == "udp_multicast":
-        return resolve_bus_config(interface, group, port)
-    return resolve_bus_config(interface, None, None)
+    """A bus of `interface` (canrig's default if None) that no other run shares: a fresh lean
+    channel, or a fresh udp_multicast group and port; as resolve_bus_config gives it."""
+    name = resolve_bus_config(interface)["interface"]
+    if name == LEAN_INTERFACE:
+        return resolve_bus_config(name, fresh_lean_channel())
+    if name == "udp_multicast":
+        return resolve_bus_config(name, *fresh_udp_bus())
+    return resolve_bus_config(name)
 
 
 def main(argv: list[str] | None = None) -> int:
