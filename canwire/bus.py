@@ -9,6 +9,7 @@ without CAN. python-can's `udp_multicast` still works through the same flags (`-
 
 from __future__ import annotations
 
+import contextlib
 import os
 import random
 from typing import Any
@@ -96,3 +97,11 @@ def fresh_bus_arguments(interface: str = LEAN_INTERFACE) -> list[str]:
         group, port = fresh_udp_bus()
         return ["--interface", interface, "--channel", group, "--port", str(port)]
     return ["--interface", interface]
+
+
+def burst(bus: can.BusABC) -> contextlib.AbstractContextManager:
+    """`with burst(bus): send ...`: the frames travel as one datagram where the transport can
+    batch them (the lean bus's `batch()`, as cannelloni batches), else one by one; either way
+    each frame keeps its identity, order and timestamp. A failed batch raises can.CanError on exit."""
+    batch = getattr(bus, "batch", None)
+    return batch() if callable(batch) else contextlib.nullcontext()

@@ -8,6 +8,7 @@ from typing import Callable
 
 import can
 
+from canwire.bus import burst
 from canwire.codec import BusCodec, Rx, RxError
 from controller.config import BusMap
 
@@ -56,8 +57,13 @@ class ControllerBus:
             d = self.config.drives[role]
             signals = {d.controlword_signal: controlword, d.setpoint_signal: setpoint}
             frames.append(self.codec.encode(d.command_message, signals))
-        for frame in frames:
-            self._send(frame)
+        try:
+            with burst(self.bus):
+                for frame in frames:
+                    self._send(frame)
+        except can.CanError as exc:  # the batch as a whole
+            self.codec.stats.errors["tx_failed"] += len(frames)
+            log.warning("send of the commands failed: %s", exc)
 
     def _send(self, frame: can.Message) -> None:
         try:

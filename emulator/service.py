@@ -27,6 +27,7 @@ from typing import Callable
 
 import can
 
+from canwire.bus import burst
 from canwire.codec import BusCodec, Rx, RxError
 from canwire.gc_quiet import quiet_gc
 from canwire.stats import distribution
@@ -188,8 +189,13 @@ class EmulatorService:
         frames += [self._drive_feedback_frame(d) for d in self.config.drives]
         frames += [self._counts_frame(t.message, t.signal, values[t.quantity]) for t in self.config.truth]
         first = self.clock()
-        for frame in frames:
-            self._transmit(frame)
+        try:
+            with burst(self.bus):
+                for frame in frames:
+                    self._transmit(frame)
+        except can.CanError as exc:  # the batch as a whole: count its frames, keep running
+            self.codec.stats.errors["tx_failed"] += len(frames)
+            log.warning("send of the SYNC's answers failed: %s", exc)
         self.timing.note(first - received, self.clock() - first)
 
     def _drive_feedback_frame(self, drive_config: DriveConfig) -> can.Message:
