@@ -28,9 +28,12 @@ class CycleFeedback:
 
 
 class ControllerBus:
-    def __init__(self, config: BusMap, bus: can.BusABC):
+    def __init__(self, config: BusMap, bus: can.BusABC, busy_poll: bool = False):
         self.config = config
         self.bus = bus
+        # Poll without blocking while a cycle's answers are awaited: an idle vCPU halts, and
+        # waking it costs tens of microseconds on the critical path; the price is that CPU time.
+        self.busy_poll = busy_poll
         self.codec = BusCodec(
             config.db, config.rx_messages(), config.tx_messages(), config.counter_signal, config.crc_signal
         )
@@ -97,7 +100,7 @@ class ControllerBus:
             remaining = deadline - clock()
             if remaining <= 0:
                 return
-            frame = self.bus.recv(timeout=remaining)
+            frame = self.bus.recv(timeout=0.0 if self.busy_poll else remaining)
             if frame is not None:
                 self.receive(frame, feedback)
                 if feedback.first_at is None and (feedback.statuswords or feedback.sensors):

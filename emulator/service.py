@@ -122,7 +122,7 @@ class EmulatorService:
             self._note_realtime_sync(t)
         self._last_sync_t = t
         self._commanded_since_sync.clear()
-        if self.rig.t > t + 1e-12:  # realtime only: integrated ahead past an early SYNC
+        if self.rig.tick > self.rig.ticks_at(t):  # realtime only: integrated ahead past an early SYNC
             self.timing.early_syncs += 1
         self.timing.ticks_at_sync += max(self.rig.ticks_at(t) - self.rig.tick, 0)
         self._apply_held_commands(t)
