@@ -68,6 +68,8 @@ class EmulatorService:
         )
         self.command_delay_s = config.lockstep_command_delay_s if command_delay_s is None else command_delay_s
         self._drive_of_command = {d.command_message: d for d in config.drives}
+        self._counts_layouts = {(n.message, n.signal): self._counts_layout(n.message, n.signal)
+                                for n in (*config.sensors, *config.truth)}
         self._t0 = clock()
         self._last_sync_t: float | None = None
         self._last_sync_wall: float | None = None
@@ -183,20 +185,24 @@ class EmulatorService:
     # ---- frames out ----------------------------------------------------------------
 
     def _publish(self, sample: PlantSample, received: float) -> None:
-        """Every node's answer to one SYNC, encoded first and then sent as one burst."""
+        """Every node's answer to one SYNC: first the drives and sensors the control law waits
+        for, encoded and sent as one burst, then the evaluation frames (the truth) as another."""
         values = sample.values
-        frames = [self._counts_frame(s.message, s.signal, values[s.quantity]) for s in self.config.sensors]
-        frames += [self._drive_feedback_frame(d) for d in self.config.drives]
-        frames += [self._counts_frame(t.message, t.signal, values[t.quantity]) for t in self.config.truth]
+        control = [self._counts_frame(s.message, s.signal, values[s.quantity]) for s in self.config.sensors]
+        control += [self._drive_feedback_frame(d) for d in self.config.drives]
         first = self.clock()
+        self._send_burst(control)
+        self.timing.note(first - received, self.clock() - first)
+        self._send_burst([self._counts_frame(t.message, t.signal, values[t.quantity]) for t in self.config.truth])
+
+    def _send_burst(self, frames: list[can.Message]) -> None:
         try:
             with burst(self.bus):
                 for frame in frames:
                     self._transmit(frame)
         except can.CanError as exc:  # the batch as a whole: count its frames, keep running
             self.codec.stats.errors["tx_failed"] += len(frames)
-            log.warning("send of the SYNC's answers failed: %s", exc)
-        self.timing.note(first - received, self.clock() - first)
+            log.warning("send of a burst of %d frames failed: %s", len(frames), exc)
 
     def _drive_feedback_frame(self, drive_config: DriveConfig) -> can.Message:
         drive = self.rig.drives[drive_config.name]
@@ -205,10 +211,13 @@ class EmulatorService:
 
     def _counts_frame(self, message: str, signal: str, value: float) -> can.Message:
         """A position as integer counts of the signal's DBC factor, clamped to its range."""
+        scale, low, high = self._counts_layouts[message, signal]
+        return self.codec.encode(message, {signal: min(max(round(value / scale), low), high)}, raw=True)
+
+    def _counts_layout(self, message: str, signal: str) -> tuple[float, int, int]:
+        """The signal's factor and its range in counts."""
         sig = self.codec.message(message).get_signal_by_name(signal)
-        counts = round(value / sig.scale)
-        low, high = round(sig.minimum / sig.scale), round(sig.maximum / sig.scale)
-        return self.codec.encode(message, {signal: min(max(counts, low), high)}, raw=True)
+        return sig.scale, round(sig.minimum / sig.scale), round(sig.maximum / sig.scale)
 
     def _send(self, message: str, signals: dict) -> None:
         self._transmit(self.codec.encode(message, signals))
