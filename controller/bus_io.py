@@ -28,12 +28,13 @@ class CycleFeedback:
 
 
 class ControllerBus:
-    def __init__(self, config: BusMap, bus: can.BusABC, busy_poll: bool = False):
+    def __init__(self, config: BusMap, bus: can.BusABC, busy_poll_s: float = 0.0):
         self.config = config
         self.bus = bus
-        # Poll without blocking while a cycle's answers are awaited: an idle vCPU halts, and
-        # waking it costs tens of microseconds on the critical path; the price is that CPU time.
-        self.busy_poll = busy_poll
+        # Poll without blocking for up to this long while a cycle's answers are awaited, then
+        # block: an idle vCPU halts, and waking it costs tens of microseconds on the critical
+        # path; the price is that CPU time.
+        self.busy_poll_s = busy_poll_s
         self.codec = BusCodec(
             config.db, config.rx_messages(), config.tx_messages(), config.counter_signal, config.crc_signal
         )
@@ -96,11 +97,13 @@ class ControllerBus:
         deadline: float,
         clock: Callable[[], float],
     ) -> None:
+        poll_until = clock() + self.busy_poll_s
         while not done(feedback):
-            remaining = deadline - clock()
+            now = clock()
+            remaining = deadline - now
             if remaining <= 0:
                 return
-            frame = self.bus.recv(timeout=0.0 if self.busy_poll else remaining)
+            frame = self.bus.recv(timeout=0.0 if now < poll_until else remaining)
             if frame is not None:
                 self.receive(frame, feedback)
                 if feedback.first_at is None and (feedback.statuswords or feedback.sensors):

@@ -21,8 +21,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--period", type=float, help="control period in s (overrides the config)")
     parser.add_argument("--command-delay", type=float, help="lockstep: command apply delay after SYNC, s")
     parser.add_argument("--busy-poll-us", type=non_negative, default=0.0,
-                        help="realtime: poll the bus without sleeping this many us before each expected SYNC; "
-                             "saves the wake-up of an idle CPU at the price of that CPU time (default: 0, off)")
+                        help="poll the bus without sleeping where a frame is due: realtime, this many us before "
+                             "each expected SYNC; lockstep, this long after each frame; saves the wake-up of an "
+                             "idle CPU at the price of that CPU time (default: 0, off)")
     parser.add_argument("--results", help="write frame counts and timing statistics here (JSON) at exit")
     add_bus_arguments(parser)
     return parser

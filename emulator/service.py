@@ -77,7 +77,8 @@ class EmulatorService:
         self.sync_count = 0
         self.command_delays_s: list[float] = []  # realtime: SYNC -> command arrival
         self.integrate_ahead = integrate_ahead  # off only to show that it changes no result
-        self.busy_poll_s = busy_poll_s  # realtime: poll this long before each expected SYNC (costs CPU)
+        self.busy_poll_s = busy_poll_s  # poll, not block, this long where a frame is due (costs CPU)
+        self._last_frame_at = -float("inf")
         self.synchronous_commands = pacing is Pacing.REALTIME and config.realtime_commands == "at_next_sync"
         self._held_commands: dict[str, tuple[str, int, float]] = {}  # drive -> its latest command
         self._commanded_since_sync: set[str] = set()
@@ -92,6 +93,7 @@ class EmulatorService:
             while not should_stop():
                 frame = self.bus.recv(timeout=self._recv_timeout())
                 if frame is not None:
+                    self._last_frame_at = self.clock()
                     self.handle(frame)
                 if self.pacing is Pacing.REALTIME:
                     self._advance(self._wall_t())
@@ -254,15 +256,17 @@ class EmulatorService:
         return self.clock() - self._t0
 
     def _recv_timeout(self) -> float:
-        # Wake at least once a period so the watchdog and heartbeats run without frames.
+        """How long the next receive may block. Busy-polling (busy_poll_s > 0) does not block
+        where a frame is due soon: an idle vCPU halts, and waking it costs tens of microseconds
+        on the critical path. Realtime: from busy_poll_s before the next SYNC is due until it
+        comes; lockstep: for busy_poll_s after the last frame, as the next one follows at once."""
         if self.pacing is not Pacing.REALTIME:
-            return 0.05
+            polling = self.busy_poll_s > 0 and self.clock() - self._last_frame_at < self.busy_poll_s
+            return 0.0 if polling else 0.05
         if self.busy_poll_s > 0 and self._last_sync_wall is not None:
-            # Poll without blocking from busy_poll_s before the next SYNC is due until it comes:
-            # an idle vCPU halts, and waking it costs tens of microseconds on the critical path.
             until_poll = self._last_sync_wall + self.config.period_s - self.busy_poll_s - self._wall_t()
             return min(max(until_poll, 0.0), self.config.period_s)
-        return self.config.period_s
+        return self.config.period_s  # wake at least once a period: the watchdog and heartbeats run
 
     # ---- report --------------------------------------------------------------------
 
