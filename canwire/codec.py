@@ -225,7 +225,9 @@ class BusCodec:
         if raw:
             return None  # raw counts are checked by the caller against scaled limits
         for sig in message.signals:
-            value = signals[sig.name]
+            value = signals.get(sig.name)
+            if value is None:
+                continue  # a multiplexed signal that this frame's multiplexer value does not carry
             tolerance = abs(sig.scale) * 1e-6
             if sig.minimum is not None and value < sig.minimum - tolerance:
                 return RxError.OUT_OF_RANGE
