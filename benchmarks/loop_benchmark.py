@@ -31,7 +31,7 @@ import can  # noqa: E402
 
 from canwire.bus import fresh_udp_bus  # noqa: E402
 from controller.evaluation.metrics import distribution  # noqa: E402
-from launcher.step import _env as child_env  # noqa: E402
+from launcher.host import env as child_env  # noqa: E402
 
 RIG_DIR = ROOT / "rigs" / "fine_stage"
 EMULATOR_CONFIG, CONTROLLER_CONFIG = RIG_DIR / "emulator.toml", RIG_DIR / "controller.toml"

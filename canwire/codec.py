@@ -93,10 +93,15 @@ class _E2ESlot:
             raise ValueError(f"{message.name}.{crc.name}: CRC-8 needs an 8-bit signal, not {crc.length}")
         self.modulus = 1 << counter.length
         zeros = {s.name: 0 for s in message.signals}
+        for sig in message.signals:  # a multiplexed message: any multiplexer value it defines
+            if sig.is_multiplexer:
+                zeros[sig.name] = min(i for s in message.signals if s.multiplexer_signal == sig.name for i in s.multiplexer_ids)
         # The frame bits of each CRC value alone: the sender ORs one into the frame it encoded
         # with CRC = 0, so a frame is encoded once, and the receiver masks the field out.
+        base = message.encode({**zeros, crc_signal: 0}, scaling=False, strict=False)
         self.crc_patterns = [
-            message.encode({**zeros, crc_signal: value}, scaling=False, strict=False) for value in range(256)
+            bytes(a ^ b for a, b in zip(message.encode({**zeros, crc_signal: value}, scaling=False, strict=False), base))
+            for value in range(256)
         ]
         self.crc_mask = self.crc_patterns[0xFF]
 

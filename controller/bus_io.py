@@ -13,6 +13,9 @@ from controller.config import BusMap
 
 log = logging.getLogger("canrig.controller")
 
+NMT_BOOT_UP = 0  # CANopen: a node's first heartbeat after a reset
+_COUNTER_ERRORS = (RxError.REPEATED_COUNTER, RxError.STALE_COUNTER, RxError.SKIPPED_COUNTER)
+
 
 @dataclass
 class CycleFeedback:
@@ -41,6 +44,18 @@ class ControllerBus:
         for role, ref in config.evaluation.items():
             self._route[ref.message] = self._value_handler("evaluation", role, ref.signal)
         self.heartbeats: dict[str, int] = {}  # role -> last NMT state
+        # The daemon's supervisory side: requests from a host (valid ones as Rx, rejected ones as
+        # the RxError), nodes that announced a boot-up, and what runs after every cycle.
+        self.requests: list[Rx | RxError] = []
+        self.boot_ups: set[str] = set()
+        self.cycle_hooks: list[Callable[[], None]] = []
+        self._heartbeat_roles = {config.db.get_message_by_name(d.heartbeat_message).frame_id: (role, d.heartbeat_message)
+                                 for role, d in config.drives.items()}
+        self._request_id = None
+        if config.supervision is not None:
+            request = config.db.get_message_by_name(config.supervision.request_message)
+            self._request_id = (request.frame_id, request.is_extended_frame)
+            self._route[request.name] = lambda _feedback, rx: self.requests.append(rx)
 
     # ---- out -----------------------------------------------------------------------
 
@@ -56,6 +71,16 @@ class ControllerBus:
             frames.append(self.codec.encode(d.command_message, signals))
         for frame in frames:
             self._send(frame)
+
+    def send_message(self, name: str, signals: dict[str, float]) -> None:
+        """Any other message this side sends (the daemon's status and heartbeat)."""
+        self._send(self.codec.encode(name, signals))
+
+    def end_of_cycle(self) -> None:
+        """After a cycle's commands went out: the supervisory work (status, requests), off the
+        critical path from SYNC to the commands."""
+        for hook in self.cycle_hooks:
+            hook()
 
     def _send(self, frame: can.Message) -> None:
         try:
@@ -105,6 +130,7 @@ class ControllerBus:
         decoded = self.codec.decode(frame)
         if isinstance(decoded, RxError):
             log.debug("rejected frame 0x%x: %s", frame.arbitration_id, decoded.value)
+            self._on_rejected(frame, decoded)
         elif decoded is not None:
             self._route[decoded.name](feedback, decoded)
 
@@ -112,6 +138,18 @@ class ControllerBus:
         return len(feedback.statuswords) == len(self.config.drives) and len(feedback.sensors) == len(
             self.config.sensors
         )
+
+    def _on_rejected(self, frame: can.Message, error: RxError) -> None:
+        if (frame.arbitration_id, frame.is_extended_id) == self._request_id:
+            self.requests.append(error)
+        elif error in _COUNTER_ERRORS and frame.arbitration_id in self._heartbeat_roles:
+            # A restarted node's boot-up heartbeat restarts its alive counter, so the sequence
+            # check rejects it; its CRC and range passed (the sequence is checked last), so its
+            # NMT state can be read: boot-up (0) means the drive came back after a reset.
+            role, name = self._heartbeat_roles[frame.arbitration_id]
+            state = self.config.db.get_message_by_name(name).decode(bytes(frame.data), decode_choices=False)
+            if int(state[self.config.nmt_state_signal]) == NMT_BOOT_UP:
+                self.boot_ups.add(role)
 
     # ---- routing -------------------------------------------------------------------
 
@@ -139,5 +177,7 @@ class ControllerBus:
     def _heartbeat_handler(self, role: str) -> Callable[[CycleFeedback, Rx], None]:
         def handle(_feedback: CycleFeedback, rx: Rx) -> None:
             self.heartbeats[role] = int(rx.signals[self.config.nmt_state_signal])
+            if self.heartbeats[role] == NMT_BOOT_UP:
+                self.boot_ups.add(role)
 
         return handle

@@ -3,7 +3,7 @@ CANopen conventions, timing. A rig's own config (controller/rigs/<rig>/config.py
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -11,6 +11,7 @@ import cantools
 
 from canwire.codec import message_by_name, require_signal
 from canwire.config import ConfigError, Section, dbc_named_by
+from controller.supervision import SupervisionMap, load_supervision
 
 @dataclass(frozen=True)
 class DriveRole:
@@ -64,13 +65,18 @@ class BusMap:
     sensors: dict[str, SignalRef]
     evaluation: dict[str, SignalRef]
     scenario: Scenario  # the rig's own dataclass, with at least duration_s
+    supervision: SupervisionMap | None = field(default=None, kw_only=True)  # the host's job request and the status (the daemon)
 
     def rx_messages(self) -> list[str]:
         names = [m for d in self.drives.values() for m in (d.feedback_message, d.emcy_message, d.heartbeat_message)]
-        return names + [s.message for s in self.sensors.values()] + [e.message for e in self.evaluation.values()]
+        names += [s.message for s in self.sensors.values()] + [e.message for e in self.evaluation.values()]
+        return names + ([self.supervision.request_message] if self.supervision else [])
 
     def tx_messages(self) -> list[str]:
-        return [self.sync_message] + [d.command_message for d in self.drives.values()]
+        names = [self.sync_message] + [d.command_message for d in self.drives.values()]
+        if self.supervision:
+            names += [self.supervision.status_message, self.supervision.heartbeat_message]
+        return names
 
 
 def bus_map_fields(
@@ -78,9 +84,10 @@ def bus_map_fields(
 ) -> dict[str, Any]:
     """The BusMap part of any rig's controller config (the scenario excepted), as keywords."""
     conventions, e2e = top.section("conventions"), top.section("e2e")
+    db = dbc_named_by(top)
     return dict(
         path=top.path,
-        db=dbc_named_by(top),
+        db=db,
         counter_signal=e2e.get("counter_signal", str),
         crc_signal=e2e.get("crc_signal", str),
         nmt_state_signal=conventions.get("nmt_state_signal", str),
@@ -92,6 +99,7 @@ def bus_map_fields(
         drives={role: _drive(role, top.section("drives").section(role)) for role in drive_roles},
         sensors={role: _signal(top.section("sensors").section(role)) for role in sensor_roles},
         evaluation=_evaluation(top, sensor_roles),
+        supervision=load_supervision(top, db, conventions.get("nmt_state_signal", str)),
     )
 
 

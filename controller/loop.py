@@ -1,9 +1,12 @@
 """The controller's one scheduler: SYNC starts each cycle, on absolute deadlines.
 
 A cycle is: wait for the deadline (realtime only), send SYNC, collect the drives' and
-sensors' answers, compute, send the commands. The run goes through four phases:
+sensors' answers, compute, send the commands. A one-shot run (`run`) goes through four phases:
 connect (every node answers a SYNC), enable (CiA 402 sequence), closed loop (the scenario),
-disable. Time inside the laws is the cycle count times the period, in both pacings.
+disable. The controller daemon (controller/daemon.py) uses the same phases one by one: connect
+and enable once (and again after a lost emulator), then a closed loop per job (`run_job`) and
+holding cycles (`hold`) between jobs. Time inside the laws is the cycle count times the period,
+in both pacings.
 """
 
 from __future__ import annotations
@@ -128,34 +131,79 @@ class ControlLoop:
         self.total_cycles = 0  # every SYNC of the run, all phases (for the bus load)
         self._k = 0  # slots of the absolute deadline grid since the loop started
         self._t0 = 0.0
+        self._controlled_setpoints: dict[str, float] = {}  # the last closed-loop setpoints sent
+        self.last_feedback = CycleFeedback()  # the latest cycle's (for a hold at the current position)
+
+    def restart_clock(self) -> None:
+        """A new absolute deadline grid from now (a daemon after a pause without SYNC)."""
+        self._t0, self._k = self.clock(), 0
 
     # ---- phases --------------------------------------------------------------------
 
     def run(self) -> RunResult:
         self._t0 = self.clock()
-        outcome, reason = self._connect()
+        outcome, reason = self.connect()
         if outcome is None:
-            outcome, reason = self._enable()
+            outcome, reason = self.enable()
         closed_loop_timing = CycleTiming()  # the statistics describe the closed loop only
         if outcome is None:
             self.timing = closed_loop_timing = CycleTiming(started=self.clock())
             outcome, reason = self._closed_loop()
             closed_loop_timing.wall_s = self.clock() - closed_loop_timing.started
             self.timing = CycleTiming()
-        if outcome is Outcome.FEEDBACK_LOST:
-            # The drives' states are unknown: remove voltage at once rather than step down.
-            self._disable(self.config.timing.stale_feedback_cycles, wait_s=self.period, blind=True)
-        elif outcome is not Outcome.NO_ANSWER:
-            self._disable(self.config.timing.enable_timeout_cycles)
+        self.shut_down(outcome)
         log.info("run %s: %s", outcome.value, reason)
         return RunResult(outcome, reason, self.trace, closed_loop_timing, self.emergencies, self.total_cycles)
 
-    def _connect(self) -> tuple[Outcome | None, str]:
+    def run_job(self, law: Law, reference: Reference, duration_s: float) -> RunResult:
+        """One closed loop of `duration_s` from the state the drives are in (connected and
+        enabled): a daemon's job. Its own trace, timing and emergencies; no disable after it."""
+        self.law, self.reference, self.trace, self.emergencies = law, reference, Trace(), []
+        cycles_before = self.total_cycles
+        self.timing = timing = CycleTiming(started=self.clock())
+        outcome, reason = self._closed_loop(duration_s)
+        timing.wall_s = self.clock() - timing.started
+        self.timing = CycleTiming()
+        log.info("job %s: %s", outcome.value, reason)
+        return RunResult(outcome, reason, self.trace, timing, self.emergencies, self.total_cycles - cycles_before)
+
+    def hold(
+        self, law: Law, reference: Reference, keep_going: Callable[[], bool], t_after: float = -1.0
+    ) -> tuple[Outcome | None, str]:
+        """Cycles of `law` at a constant `reference` while `keep_going()`: the rig held between a
+        daemon's jobs (realtime pacing). Not traced. Law time goes on from `t_after` (the last
+        instant the law saw: a job's law holds on without a reset). (None, "") when keep_going
+        ended it, else why holding stopped (feedback lost, a drive fault)."""
+        held = {role: 0.0 for role in self.config.drives}
+        held.update(self._controlled_setpoints)
+        stale, i = 0, 1
+        while keep_going():
+            t = t_after + i * self.period
+            feedback = self._cycle(lambda fb: self._commands_of(law, reference, t, fb, held))
+            i += 1
+            stale = 0 if self.bus.is_complete(feedback) else stale + 1
+            outcome = self._lost_or_faulted(stale, feedback)
+            if outcome is not None:
+                return outcome
+        return None, ""
+
+    def shut_down(self, outcome: Outcome) -> None:
+        """The end of a run: walk the drives to disabled, or, with feedback lost (their states
+        unknown), remove voltage at once rather than step down."""
+        if outcome is Outcome.FEEDBACK_LOST:
+            self._disable(self.config.timing.stale_feedback_cycles, wait_s=self.period, blind=True)
+        elif outcome is not Outcome.NO_ANSWER:
+            self._disable(self.config.timing.enable_timeout_cycles)
+
+    def connect(self, report: Callable[[list[str], list[str]], None] | None = None) -> tuple[Outcome | None, str]:
+        """SYNC until every node answers. `report(answering, missing)` is called about once a
+        second while some are missing (progress for the user), with the roles of each."""
         # Realtime: a SYNC every slot (at least 50 ms apart) until all answer. Lockstep: each
         # SYNC waits the whole feedback timeout, so that on a slow machine a first answer that
         # takes long is not mistaken for the answer to the next SYNC.
         wait_s = max(self.period, 0.05) if self.pacing is Pacing.REALTIME else self.config.timing.lockstep_feedback_timeout_s
         cycles = max(1, round(self.config.timing.startup_timeout_s / wait_s))
+        next_report = self.clock() + 1.0
         for _ in range(cycles):
             if self.should_stop():
                 return Outcome.STOPPED, "stop requested while connecting"
@@ -163,10 +211,14 @@ class ControlLoop:
             if self.bus.is_complete(feedback):
                 log.info("all nodes answer SYNC; heartbeats: %s", self.bus.heartbeats)
                 return None, ""
+            if report is not None and self.clock() >= next_report:
+                next_report = self.clock() + 1.0
+                missing = self._missing(feedback)
+                report([r for r in [*self.config.drives, *self.config.sensors] if r not in missing], missing)
         missing = self._missing(feedback)
         return Outcome.NO_ANSWER, f"no answer to SYNC from {', '.join(missing)} within {self.config.timing.startup_timeout_s} s"
 
-    def _enable(self) -> tuple[Outcome | None, str]:
+    def enable(self) -> tuple[Outcome | None, str]:
         for _ in range(self.config.timing.enable_timeout_cycles):
             if self.should_stop():
                 return Outcome.STOPPED, "stop requested while enabling"
@@ -176,9 +228,10 @@ class ControlLoop:
                 return None, ""
         return Outcome.ENABLE_FAILED, f"drives not enabled: {self._status_text()}"
 
-    def _closed_loop(self) -> tuple[Outcome, str]:
+    def _closed_loop(self, duration_s: float | None = None) -> tuple[Outcome, str]:
         self.law.reset()
-        n_cycles = round(self.config.scenario.duration_s / self.period)
+        duration_s = self.config.scenario.duration_s if duration_s is None else duration_s
+        n_cycles = round(duration_s / self.period)
         held: dict[str, float] = {role: 0.0 for role in self.config.drives}
         stale = 0
         for i in range(n_cycles):
@@ -189,16 +242,25 @@ class ControlLoop:
             complete = self.bus.is_complete(feedback)
             self._record(t, feedback, held, complete)
             stale = 0 if complete else stale + 1
-            if stale >= self.config.timing.stale_feedback_cycles:
-                return Outcome.FEEDBACK_LOST, (
-                    f"no valid feedback from {', '.join(self._missing(feedback))} for {stale} cycles"
-                )
-            faulted = [r for r, s in self._statuses.items() if s in (DriveStatus.FAULT, DriveStatus.FAULT_REACTION_ACTIVE)]
-            if faulted:
-                return Outcome.DRIVE_FAULT, f"drive fault on {', '.join(faulted)}"
+            outcome = self._lost_or_faulted(stale, feedback)
+            if outcome is not None:
+                return outcome
             if self.progress is not None:
-                self.progress(t, self.config.scenario.duration_s)
+                self.progress(t, duration_s)
         return Outcome.COMPLETED, f"{n_cycles} closed-loop cycles"
+
+    def _lost_or_faulted(self, stale: int, feedback: CycleFeedback) -> tuple[Outcome, str] | None:
+        if stale >= self.config.timing.stale_feedback_cycles:
+            return Outcome.FEEDBACK_LOST, f"no valid feedback from {', '.join(self._missing(feedback))} for {stale} cycles"
+        faulted = [r for r, s in self._statuses.items() if s in (DriveStatus.FAULT, DriveStatus.FAULT_REACTION_ACTIVE)]
+        if faulted:
+            return Outcome.DRIVE_FAULT, f"drive fault on {', '.join(faulted)}"
+        # A drive that left OPERATION_ENABLED on its own (a restarted drive answers
+        # switch-on-disabled) no longer follows the commands.
+        dropped = [r for r, s in self._statuses.items() if s is not DriveStatus.OPERATION_ENABLED]
+        if dropped:
+            return Outcome.DRIVE_FAULT, f"drive left operation enabled: {', '.join(f'{r}={self._statuses[r].value}' for r in dropped)}"
+        return None
 
     def _disable(self, max_cycles: int, wait_s: float | None = None, blind: bool = False) -> None:
         """Zero setpoints and walk the drives to disabled; bounded, as the drives may be gone."""
@@ -230,9 +292,15 @@ class ControlLoop:
     def _closed_loop_commands(
         self, t: float, feedback: CycleFeedback, held: dict[str, float]
     ) -> dict[str, tuple[int, float]]:
+        return self._commands_of(self.law, self.reference, t, feedback, held)
+
+    def _commands_of(
+        self, law: Law, reference: Reference, t: float, feedback: CycleFeedback, held: dict[str, float]
+    ) -> dict[str, tuple[int, float]]:
         if self.bus.is_complete(feedback):
-            held.update(self.law.update(t, self.reference(t), feedback.sensors))
+            held.update(law.update(t, reference(t), feedback.sensors))
         # else: hold the last command (stale feedback never reaches the law)
+        self._controlled_setpoints = held
         return {role: (CW_ENABLE_OPERATION, value) for role, value in held.items()}
 
     def _record(self, t: float, feedback: CycleFeedback, held: dict[str, float], fresh: bool) -> None:
@@ -271,6 +339,8 @@ class ControlLoop:
             self._controlwords[role] = controlword
         end = self.clock()
         self.bus.collect_evaluation(feedback, collect_until, self.clock)
+        self.last_feedback = feedback
+        self.bus.end_of_cycle()
         self.timing.cycle_busy_s.append(end - start)
         if self.pacing is Pacing.REALTIME and end > deadline + self.period:
             self.timing.deadline_misses += 1

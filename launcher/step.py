@@ -1,38 +1,35 @@
-"""canrig-step: the fine-stage step scenario, emulator and controller as two OS processes.
+"""canrig run step: the fine-stage step at each virtual actuation point L_fx, as two processes.
 
-For each virtual actuation point L_fx it starts the emulator daemon, runs the controller
-daemon against it on a bus of their own (a fresh udp_multicast group unless told
-otherwise), stops the emulator with SIGTERM, and prints one JSON object with the metrics.
-It imports neither side: it only starts their console entry points.
+For each L_fx it starts an emulator and a controller daemon on a bus of their own (a fresh
+udp_multicast group and port unless told otherwise), requests the `step` job over the bus,
+waits for its status, collects its results, stops both daemons with SIGTERM, and prints one
+JSON summary and a one-line verdict per L_fx. One pair per L_fx: the README's figures are each
+from a fresh plant. It imports neither side.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
-import signal
-import subprocess
 import sys
-import time
 from pathlib import Path
 
-from canwire.bus import fresh_udp_bus
+from launcher.host import HostError, bus_arguments, run_one_job
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "fine_stage"
 PAPER_L_FX = (0.0, 0.033, 0.051)  # CoR-driven, between, CoG-driven (paper 000, section 5)
-EMULATOR_STOP_TIMEOUT_S = 10.0
-READY_TIMEOUT_S = 120.0  # a slow machine is slow to import numpy, scipy and cantools
-EMULATOR_READY = "emulating"  # the emulator's log line once its bus is open
+JOB_TIMEOUT_S = 600.0
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="canrig run step", description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="results", help="directory for results, plots and logs")
-    parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep")
-    parser.add_argument("--L-fx", dest="L_fx", type=float, nargs="+", default=list(PAPER_L_FX))
-    parser.add_argument("--decoupling", choices=("thrust_distribution", "precompensator"))
-    parser.add_argument("--period", type=float, help="control period in s")
+    parser.add_argument("--out", default="results", help="directory for results, plots and logs (default: %(default)s)")
+    parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep", help="default: %(default)s")
+    parser.add_argument("--L-fx", dest="L_fx", type=float, nargs="+", default=list(PAPER_L_FX), help="m (default: %(default)s)")
+    parser.add_argument("--decoupling", choices=("config", "thrust_distribution", "precompensator"), default="config")
+    parser.add_argument("--amplitude", type=float, default=0.0, help="step in m (default: the config's step_m)")
+    parser.add_argument("--duration", type=float, default=0.0, help="s (default: the config's duration_s)")
+    parser.add_argument("--period", type=float, help="control period in s (both daemons)")
     parser.add_argument("--command-delay", type=float, help="lockstep: emulator's command delay after SYNC, s")
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
     parser.add_argument("--controller-config", default=str(RIG_DIR / "controller.toml"))
@@ -41,63 +38,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def bus_arguments(interface: str, channel: str | None) -> list[str]:
-    """The bus flags of one run: a fresh multicast group and port unless a channel is given."""
-    bus = ["--interface", interface] + (["--channel", channel] if channel else [])
-    if interface == "udp_multicast" and not channel:
-        group, port = fresh_udp_bus()
-        bus += ["--channel", group, "--port", str(port)]
-    return bus
-
-
-def wait_until_ready(log_path: Path, emulator: subprocess.Popen) -> None:
-    """The controller starts once the emulator listens, so that no SYNC goes unheard."""
-    deadline = time.monotonic() + READY_TIMEOUT_S
-    while time.monotonic() < deadline and emulator.poll() is None:
-        if EMULATOR_READY in log_path.read_text():
-            return
-        time.sleep(0.05)
-    raise SystemExit(f"{Path(sys.argv[0]).name}: the emulator did not start (status {emulator.poll()}); see {log_path}")
-
-
-def run_pair(emulator_cmd: list[str], controller_cmd: list[str], out: Path, tag: str) -> subprocess.CompletedProcess:
-    """The emulator in the background, the controller once it listens, to its end (stdout
-    captured), then the emulator stopped with SIGTERM; both logs in `out`."""
-    with open(out / f"emulator_{tag}.log", "w") as emulator_log, open(out / f"controller_{tag}.log", "w") as controller_log:
-        emulator = subprocess.Popen(emulator_cmd, stderr=emulator_log, env=_env())
-        try:
-            wait_until_ready(out / f"emulator_{tag}.log", emulator)
-            return subprocess.run(controller_cmd, stdout=subprocess.PIPE, stderr=controller_log, text=True, env=_env())
-        finally:
-            emulator.send_signal(signal.SIGTERM)
-            emulator.wait(timeout=EMULATOR_STOP_TIMEOUT_S)
-
-
 def run_one(args: argparse.Namespace, L_fx: float, out: Path) -> dict:
-    """One emulator + controller pair for one L_fx; returns the controller's results."""
+    """One emulator + controller pair for one L_fx; the step job's results."""
     tag = f"L_fx_{L_fx:.3f}"
-    bus = bus_arguments(args.interface, args.channel)
     common = ["--pacing", args.pacing] + (["--period", str(args.period)] if args.period else [])
-    emulator_cmd = [sys.executable, "-m", "emulator", "--config", args.emulator_config, *bus, *common,
-                    "--results", str(out / f"emulator_{tag}.json")]
+    emulator_args = ["--config", args.emulator_config, *common, "--results", str(out / f"emulator_{tag}.json")]
     if args.command_delay is not None:
-        emulator_cmd += ["--command-delay", str(args.command_delay)]
-    controller_cmd = [sys.executable, "-m", "controller", "--config", args.controller_config, *bus, *common,
-                      "--L-fx", str(L_fx), "--results", str(out / f"step_{tag}.json"),
-                      "--plot", str(out / f"step_{tag}.png"), "--json"]
-    if args.decoupling:
-        controller_cmd += ["--decoupling", args.decoupling]
-    controller = run_pair(emulator_cmd, controller_cmd, out, tag)
-    if controller.returncode != 0 or not controller.stdout.strip():
-        raise SystemExit(f"canrig-step: controller failed for L_fx = {L_fx} (status {controller.returncode}); see {out}/controller_{tag}.log")
-    return json.loads(controller.stdout)
-
-
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    project_root = str(Path(__file__).resolve().parent.parent)
-    env["PYTHONPATH"] = project_root + os.pathsep + env.get("PYTHONPATH", "")
-    return env
+        emulator_args += ["--command-delay", str(args.command_delay)]
+    try:
+        results, _status = run_one_job(out, tag, emulator_args, args.controller_config, common,
+                                       bus_arguments(args.interface, args.channel), "step", JOB_TIMEOUT_S,
+                                       amplitude=args.amplitude, L_fx=L_fx, decoupling=args.decoupling, duration=args.duration)
+    except HostError as exc:
+        raise SystemExit(f"canrig run step: L_fx = {L_fx}: {exc}") from None
+    (out / f"step_{tag}.json").write_text(json.dumps(results, indent=2, sort_keys=True) + "\n")
+    folder = Path(results["folder"])
+    for name, target in (("plot.png", f"step_{tag}.png"), ("trace.csv", f"step_{tag}.csv")):
+        if (folder / name).exists():
+            (out / target).write_bytes((folder / name).read_bytes())
+    return results
 
 
 def summarise(results: list[dict]) -> dict:
@@ -114,6 +73,7 @@ def summarise(results: list[dict]) -> dict:
             "bus_load_percent": r["bus_load"]["percent"],
             "frame_errors": r["frames"]["errors_total"],
             "outcome": r["outcome"],
+            "verdict": r["verdict"],
         })
     return {"scenario": "fine_stage_step_100um", "pacing": results[0]["pacing"], "runs": rows}
 
@@ -126,7 +86,9 @@ def main(argv: list[str] | None = None) -> int:
     summary = summarise(results)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(json.dumps(summary, indent=2))
-    return 0
+    for r in results:
+        print(f"canrig run step: {r['verdict']}", file=sys.stderr, flush=True)
+    return 0 if all(r["passed"] for r in results) else 1
 
 
 if __name__ == "__main__":

@@ -87,3 +87,17 @@ def common_report(
 def with_model_delay(config: BusMap, delay_s: float | None) -> BusMap:
     """The config with the model's loop delay replaced (--model-delay), or as it is."""
     return config if delay_s is None else replace(config, timing=replace(config.timing, analysis_loop_delay_s=delay_s))
+
+
+def verdict(report: dict) -> str:
+    """passed/failed against the model, with the worst error (and where)."""
+    cases = report["fidelity"]
+    cases = cases if "pairs" not in cases else {"": cases}
+    worst_db = max(((pair["max_abs_db"], f"{point} {name} at {pair['at_hz_db']:g} Hz")
+                    for point, case in cases.items() for name, pair in case["pairs"].items()), default=(0.0, ""))
+    worst_deg = max(((pair["max_abs_deg"], f"{point} {name} at {pair['at_hz_deg']:g} Hz")
+                     for point, case in cases.items() for name, pair in case["pairs"].items()), default=(0.0, ""))
+    tolerance = next(iter(cases.values()))["tolerance"]
+    return (f"identification {'passed' if report['passed'] else 'FAILED'} against the model "
+            f"(tolerance {tolerance['max_db']:g} dB / {tolerance['max_deg']:g} deg): worst {worst_db[0]:.3f} dB "
+            f"({worst_db[1].strip()}), {worst_deg[0]:.3f} deg ({worst_deg[1].strip()})")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from controller.rig import ControllerRig
 from controller.rigs.fine_stage import fidelity  # noqa: F401  (registers the rig's model check)
-from controller.rigs.fine_stage.cli import main
 from controller.rigs.fine_stage.identification import IDENTIFICATION
+from controller.rigs.fine_stage.jobs import JOBS, hold, load_config
 
-RIG = ControllerRig("fine_stage", "fine stage (paper 000)", main, IDENTIFICATION)
+RIG = ControllerRig("fine_stage", "fine stage (paper 000)", load_config, JOBS, hold, IDENTIFICATION)

@@ -12,11 +12,17 @@ its law; the other axis is held at zero. The analysis works on the run's trace o
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import logging
+from dataclasses import asdict, dataclass, replace
+from typing import Callable
 
 import numpy as np
 
-from controller.rigs.xy_table.config import AXES
+from controller.bus_io import ControllerBus
+from controller.loop import ControlLoop, Outcome, Pacing
+from controller.rigs.xy_table.config import AXES, XYControllerConfig, signal_scale
+
+log = logging.getLogger("canrig.friction_id")
 
 MOTION_COUNTS = 2  # the encoder must move this many counts from rest: motion, not noise
 
@@ -114,3 +120,34 @@ def identify_from_trace(
         axis=axis, direction=direction, stiction=abs(law.break_away_command), coulomb=float(-intercept / slope),
         gain=float(slope), velocities_m_s=velocities,
     )
+
+
+def identify_all(config: XYControllerConfig, cbus: ControllerBus, pacing: Pacing, stop: Callable[[], bool]) -> list[dict]:
+    experiment = FrictionExperiment()
+    run_config = replace(config, scenario=replace(config.scenario, duration_s=experiment.duration_s()))
+    count_m = {axis: signal_scale(config, config.sensors[pos].message, config.sensors[pos].signal)
+               for axis, (pos, _) in AXES.items()}
+    command_step = {axis: signal_scale(config, config.drives[drive].command_message, config.drives[drive].setpoint_signal)
+                    for axis, (_, drive) in AXES.items()}
+    identified = []
+    for axis in AXES:
+        for direction in (1, -1):
+            log.info("axis %s, direction %+d: ramp to break-away, then %d steps", axis, direction, len(experiment.step_levels))
+            law = BreakAwayThenSteps(axis, direction, experiment, count_m[axis], command_step[axis])
+            run = ControlLoop(run_config, cbus, law, lambda t: {}, pacing, should_stop=stop).run()
+            if run.outcome is not Outcome.COMPLETED:
+                raise RuntimeError(f"axis {axis} {direction:+d}: run ended with {run.outcome.value}: {run.reason}")
+            position = np.asarray(run.trace.measured[AXES[axis][0]], dtype=float)
+            try:
+                result = identify_from_trace(axis, direction, law, np.asarray(run.trace.t), position, experiment)
+            except ValueError as exc:
+                raise RuntimeError(str(exc)) from None
+            log.info("axis %s %+d: stiction %.2f, Coulomb %.2f PWM#, K %.4g (m/s)/PWM#",
+                     axis, direction, result.stiction, result.coulomb, result.gain)
+            identified.append(asdict(result))
+    return identified
+
+
+def model_levels(config: XYControllerConfig) -> dict:
+    """The levels the controller's config holds, to read the identified ones against."""
+    return {axis: {"gain": m.gain, **asdict(m.friction)} for axis, m in config.axes.items()}

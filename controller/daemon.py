@@ -1,0 +1,523 @@
+"""canrig controller: a rig's motion controller as a daemon, taking jobs from a host over the bus.
+
+It connects (every node answers SYNC; progress lines say which answer and which are missing),
+enables the drives over CiA 402, holds the rig, and runs the jobs the rig offers one at a time,
+each requested with the DBC's job request message and answered with its status message. It
+stays up until SIGTERM: then it disables the drives and exits 0. Lost feedback (an emulator
+restart) is reported in the status and the log, and it reconnects and re-enables on its own; a
+drive fault waits for a `reset` request.
+
+Holding between jobs: in realtime pacing SYNC runs on and the last job's law (or the rig's hold
+law) keeps the reference. In lockstep pacing time is SYNC-driven, so between jobs no SYNC goes
+out: simulated time stands still, the plant holds trivially, runs stay deterministic; the
+daemon keeps listening for requests and sends its status and heartbeat on the wall clock.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import shutil
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+from canwire.codec import FrameStats, Rx, RxError
+from canwire.config import ConfigError
+from canwire.daemon import (
+    EXIT_BAD_CONFIG,
+    EXIT_OK,
+    StopFlag,
+    add_bus_arguments,
+    fail,
+    load_then_open_bus,
+    setup_logging,
+    write_json,
+)
+from controller.bus_io import ControllerBus, CycleFeedback
+from controller.config import BusMap
+from controller.loop import ControlLoop, Outcome, Pacing, RunResult
+from controller.rig import ControllerRig, Job, JobFailed, JobOutcome
+from controller.rigs import DEFAULT_RIG, RIGS, config_rig
+from controller.supervision import REFUSALS, JobError, State, SupervisionMap
+
+PROGRAM = "canrig controller"
+log = logging.getLogger("canrig.controller")
+
+IDLE_RECV_S = 0.02  # lockstep idle: how long one wait for a frame lasts (bounds the status's jitter)
+COUNTER_ERRORS = (RxError.REPEATED_COUNTER, RxError.STALE_COUNTER, RxError.SKIPPED_COUNTER)
+FAULT_OF = {
+    Outcome.FEEDBACK_LOST.value: JobError.FEEDBACK_LOST,
+    Outcome.DRIVE_FAULT.value: JobError.DRIVE_FAULT,
+    Outcome.ENABLE_FAILED.value: JobError.ENABLE_FAILED,
+    Outcome.NO_ANSWER.value: JobError.NO_ANSWER,
+    Outcome.STOPPED.value: JobError.STOPPED,
+}
+
+
+def build_parser() -> tuple[argparse.ArgumentParser, dict[str, tuple[str, ...]]]:
+    parser = argparse.ArgumentParser(
+        prog=PROGRAM, description=__doc__.splitlines()[0],
+        epilog="Jobs per rig: `canrig rigs --jobs`. Exit status: 0 stopped by SIGTERM/SIGINT (drives disabled), "
+               "2 a bad config, 3 no bus.")
+    parser.add_argument("--config", required=True, help="controller config (TOML) of any rig, e.g. rigs/xy_table/controller.toml")
+    parser.add_argument("--results-dir", help="one sub-folder per job here (default: the config's [supervision] results_dir)")
+    parser.add_argument("--pacing", choices=[p.value for p in Pacing], default="lockstep", help="default: %(default)s")
+    parser.add_argument("--period", type=float, help="control period in s (overrides the config)")
+    ident = parser.add_argument_group("the identify job")
+    ident.add_argument("--identification", help="identification config the identify job runs "
+                                                "(default: identify.toml beside --config, if there is one)")
+    ident.add_argument("--model-delay", type=float, help="loop delay in s assumed by the model (overrides analysis_loop_delay_s)")
+    ident.add_argument("--periods", type=int, help="analysed multisine periods (overrides the identification config)")
+    ident.add_argument("--settle-periods", type=int, help="discarded multisine periods (overrides the identification config)")
+    ident.add_argument("--no-plots", action="store_true", help="identify job: write data only")
+    rig_flags = {name: rig.identification.add_arguments(parser) for name, rig in RIGS.items()}
+    add_bus_arguments(parser)
+    return parser, rig_flags
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser, rig_flags = build_parser()
+    args = parser.parse_args(argv)
+    setup_logging(args.log_level, PROGRAM)
+    try:
+        rig = RIGS[config_rig(args.config) if Path(args.config).is_file() else DEFAULT_RIG]
+    except ConfigError as exc:
+        return fail(PROGRAM, str(exc), EXIT_BAD_CONFIG)
+    stop = StopFlag()
+    started = load_then_open_bus(PROGRAM, args, lambda: _load(rig, args, rig_flags))
+    if isinstance(started, int):
+        return started
+    (config, identification), bus, where = started
+    results_dir = Path(args.results_dir or config.supervision.results_dir or "results/controller")
+    try:
+        daemon = Daemon(rig, config, ControllerBus(config, bus), Pacing(args.pacing), results_dir, identification, stop)
+        log.info("%s controller on %s, %s pacing; jobs: %s; results in %s", rig.title, where, args.pacing,
+                 ", ".join(daemon.jobs), results_dir)
+        daemon.run()
+    finally:
+        bus.shutdown()
+    return EXIT_OK
+
+
+def _load(rig: ControllerRig, args: argparse.Namespace, rig_flags: dict[str, tuple[str, ...]]):
+    config = rig.load_config(args.config, args.period)
+    if config.supervision is None:
+        raise ConfigError(f"{args.config}: no [supervision] section: the daemon takes its jobs from the bus through it")
+    for job in rig.jobs:
+        if job.name in config.supervision.job_parameters:
+            missing = [p.key for p in job.parameters if p.key not in config.supervision.job_parameters[job.name]]
+            if missing:
+                raise ConfigError(f"{args.config}: [supervision.jobs.{job.name}] maps no signal for {', '.join(missing)}")
+    unknown = set(config.supervision.job_parameters) - {job.name for job in rig.jobs}
+    if unknown:
+        raise ConfigError(f"{args.config}: [supervision.jobs] names jobs the {rig.title} does not offer: {', '.join(sorted(unknown))}")
+    for name, dests in rig_flags.items():
+        given = ["--" + d.replace("_", "-") for d in dests if name != rig.name and getattr(args, d) is not None]
+        if given:
+            raise ConfigError(f"{args.config}: {' and '.join(given)} for the {RIGS[name].title}, this is the {rig.title}")
+    path = args.identification or (Path(args.config).parent / "identify.toml")
+    identification = None
+    if args.identification or Path(path).is_file():
+        ident_args = argparse.Namespace(**{**vars(args), "config": str(path), "out": None})
+        ident_config, plan = rig.identification.load(ident_args)
+        identification = (ident_config, plan, ident_args)
+    return config, identification
+
+
+@dataclasses.dataclass
+class _Pending:
+    job: Job
+    counter: int
+    parameters: dict[str, Any]
+    prepared: Any = None
+    ready: threading.Event = dataclasses.field(default_factory=threading.Event)
+    error: str | None = None
+
+
+class _Context:
+    """What a running job sees of the daemon (controller.rig.JobContext)."""
+
+    def __init__(self, daemon: "Daemon", out: Path, prepared: Any):
+        self._daemon = daemon
+        self.config = daemon.config
+        self.bus = daemon.bus
+        self.pacing = daemon.pacing
+        self.out = out
+        self.should_stop = daemon.stop
+        self.identification = daemon.identification
+        self.prepared = prepared
+
+    def closed_loop(self, law, reference, duration_s: float) -> RunResult:
+        self._daemon.expect_cycles(round(duration_s / self.config.timing.period_s))
+        run = self._daemon.loop.run_job(law, reference, duration_s)
+        if run.outcome is not Outcome.COMPLETED:
+            raise JobFailed(run.outcome.value, run.reason)
+        return run
+
+    def measured(self) -> dict[str, float]:
+        return self._daemon.measured()
+
+    def held_reference(self) -> dict[str, float]:
+        return self._daemon.held_reference()
+
+    def expect_cycles(self, cycles: int) -> None:
+        self._daemon.expect_cycles(cycles)
+
+    def set_progress(self, fraction: float) -> None:
+        self._daemon.set_progress(fraction)
+
+
+class Daemon:
+    def __init__(self, rig: ControllerRig, config: BusMap, bus: ControllerBus, pacing: Pacing, results_dir: Path,
+                 identification, stop: StopFlag, clock: Callable[[], float] = time.monotonic):
+        self.rig, self.config, self.bus, self.pacing = rig, config, bus, pacing
+        self.sup: SupervisionMap = config.supervision
+        self.results_dir = results_dir
+        self.identification = identification
+        self.stop = stop
+        self.clock = clock
+        self.jobs = {job.name: job for job in rig.jobs if job.name in self.sup.job_codes}
+        self.loop = ControlLoop(config, bus, _NoLaw(), lambda t: {}, pacing, should_stop=stop)
+        self.state, self.error = State.CONNECTING, JobError.NONE
+        self.job_name: str | None = None
+        self.job_counter = 0
+        self.request_counter = 0
+        self.progress = 0.0
+        self.pending: _Pending | None = None
+        self.running = False
+        self.hold_law: tuple[Any, Any, float] | None = None  # (law, reference, law time it stopped at)
+        self.history: list[dict] = []
+        self.reconnects = 0
+        self.lifetime_frames = FrameStats()
+        self._changed = True
+        self._next_status = 0.0
+        self._next_heartbeat = 0.0
+        self._job_cycles = 0
+        self._expected_cycles = 0
+        self._ready_told = False
+        bus.cycle_hooks.append(self._after_cycle)
+
+    # ---- the daemon's life -----------------------------------------------------------
+
+    def run(self) -> None:
+        while not self.stop():
+            if self.state is State.CONNECTING:
+                self._connect_and_enable()
+            elif self.state is State.FAULT:
+                self._wait(until=lambda: self.pending is not None)
+                if self.pending is not None:
+                    self._run_job(self.pending)
+            else:  # IDLE, DONE: hold until a request is ready to run
+                self._hold_until_a_job()
+                if self.pending is not None and self.pending.ready.is_set() and not self.stop():
+                    self._run_job(self.pending)
+        self._shut_down()
+
+    def _connect_and_enable(self) -> None:
+        self._set_state(State.CONNECTING)
+        self.bus.boot_ups.clear()
+        outcome, reason = self.loop.connect(report=self._report_nodes)
+        if outcome is Outcome.STOPPED:
+            return
+        if outcome is Outcome.NO_ANSWER:
+            log.warning("still connecting: %s; trying again", reason)
+            return
+        self._set_state(State.ENABLING)
+        outcome, reason = self.loop.enable()
+        if outcome is Outcome.STOPPED:
+            return
+        if outcome is not None:
+            log.error("%s: %s; a reset request tries again", outcome.value, reason)
+            self._set_state(State.FAULT, JobError.ENABLE_FAILED)
+            return
+        self.hold_law = None  # hold where the rig is now
+        self.bus.boot_ups.clear()  # the boot-ups of the nodes just connected
+        self._set_state(State.DONE if self.history else State.IDLE, JobError.NONE)
+        log.info("holding; ready for jobs (%s)", ", ".join(self.jobs))
+        if not self._ready_told:
+            self.stop.notifier.ready(f"controlling {self.config.path.parent.name}, {self.pacing.value}: ready for jobs")
+            self._ready_told = True
+
+    def _report_nodes(self, answering: list[str], missing: list[str]) -> None:
+        log.info("waiting for nodes: answering %s; missing %s", ", ".join(answering) or "none", ", ".join(missing))
+
+    def _hold_until_a_job(self) -> None:
+        def keep_going() -> bool:
+            if self.bus.boot_ups:
+                return False
+            return not self.stop() and not (self.pending is not None and self.pending.ready.is_set())
+
+        if self.pacing is Pacing.LOCKSTEP:
+            self._wait(until=lambda: not keep_going())
+        else:
+            law, reference, t_after = self._hold_law()
+            outcome, reason = self.loop.hold(law, reference, keep_going, t_after)
+            if outcome is not None:
+                self._lost(outcome, reason)
+                return
+        if self.bus.boot_ups:
+            log.warning("node(s) %s announced a boot-up: they restarted; reconnecting", ", ".join(sorted(self.bus.boot_ups)))
+            self.reconnects += 1
+            self.hold_law = None
+            self._set_state(State.CONNECTING, JobError.FEEDBACK_LOST)
+
+    def _wait(self, until: Callable[[], bool]) -> None:
+        """Without SYNC: listen for requests (and boot-ups), status and heartbeat on the wall clock."""
+        scratch = CycleFeedback()
+        while not self.stop() and not until():
+            frame = self.bus.bus.recv(timeout=IDLE_RECV_S)
+            if frame is not None:
+                self.bus.receive(frame, scratch)
+            self._supervise()
+
+    def _lost(self, outcome: Outcome, reason: str) -> None:
+        log.error("%s: %s", outcome.value, reason)
+        if outcome is Outcome.FEEDBACK_LOST:
+            self.loop.shut_down(outcome)  # remove voltage at once: the drives' states are unknown
+            self.reconnects += 1
+            self.hold_law = None
+            self._set_state(State.CONNECTING, JobError.FEEDBACK_LOST)
+        else:
+            self.loop.shut_down(outcome)
+            self._set_state(State.FAULT, FAULT_OF.get(outcome.value, JobError.DRIVE_FAULT))
+
+    def _shut_down(self) -> None:
+        self.stop.notifier.stopping()
+        log.info("stopping: disabling the drives")
+        connected = self.state not in (State.CONNECTING,)
+        self.loop.shut_down(Outcome.STOPPED if connected else Outcome.FEEDBACK_LOST)
+        self._merge_frames()
+        self.bus.send_message(self.sup.heartbeat_message, {self.config.nmt_state_signal: 4})  # NMT stopped
+        write_json(self.results_dir / "daemon.json", {
+            "rig": self.rig.name, "pacing": self.pacing.value, "jobs": self.history, "reconnects": self.reconnects,
+            "frames": self.lifetime_frames.as_dict(), "total_cycles": self.loop.total_cycles,
+        })
+        log.info("stopped after %d job(s)", len(self.history))
+
+    # ---- a job -----------------------------------------------------------------------
+
+    def _run_job(self, pending: _Pending) -> None:
+        job, counter = pending.job, pending.counter
+        self.pending = None
+        if pending.error is not None:  # its preparation failed: refused after all
+            self._refuse(counter, JobError.PARAMETER_OUT_OF_RANGE, pending.error)
+            return
+        self.running = True
+        self.job_name, self.job_counter, self.progress = job.name, counter, 0.0
+        self._job_cycles, self._expected_cycles = 0, 0
+        self._set_state(State.RUNNING, JobError.NONE)
+        out = self.results_dir / f"{counter:03d}_{job.name}"
+        if out.exists():
+            shutil.rmtree(out)  # a request counter that wrapped around
+        out.mkdir(parents=True)
+        log.info("job %d: %s %s", counter, job.name, _describe(pending.parameters))
+        self._merge_frames()  # the job's results count the job's own frames
+        entry = {"request_counter": counter, "job": job.name, "parameters": pending.parameters, "folder": str(out)}
+        try:
+            outcome = job.run(_Context(self, out, pending.prepared), pending.parameters)
+        except JobFailed as exc:
+            self._job_failed(entry, exc.outcome_value, exc.reason, out)
+        except Exception as exc:  # a job's own error must not take the machine down
+            log.exception("job %d %s failed", counter, job.name)
+            self._job_failed(entry, "job_failed", f"{type(exc).__name__}: {exc}", out)
+        else:
+            self._job_done(entry, outcome, out)
+        finally:
+            self.running = False
+            self._changed = True
+
+    def _job_done(self, entry: dict, outcome: JobOutcome, out: Path) -> None:
+        entry.update(passed=outcome.passed, verdict=outcome.verdict, state=State.DONE.value)
+        write_json(out / "results.json", {**outcome.results, **entry})
+        self.history.append(entry)
+        log.info("job %d %s done: %s", entry["request_counter"], entry["job"], outcome.verdict)
+        self.hold_law = outcome.hold
+        if outcome.reenable:
+            result, reason = self.loop.enable()
+            if result is not None:
+                log.error("%s after job %d: %s", result.value, entry["request_counter"], reason)
+                self._set_state(State.FAULT, FAULT_OF.get(result.value, JobError.ENABLE_FAILED))
+                return
+        self.progress = 1.0
+        self._set_state(State.DONE, JobError.NONE)
+
+    def _job_failed(self, entry: dict, outcome_value: str, reason: str, out: Path) -> None:
+        error = FAULT_OF.get(outcome_value, JobError.JOB_FAILED)
+        entry.update(passed=False, verdict=f"{outcome_value}: {reason}", state=State.FAULT.value, error=error.value)
+        write_json(out / "results.json", entry)
+        self.history.append(entry)
+        log.error("job %d %s ended in %s", entry["request_counter"], entry["job"], entry["verdict"])
+        self.hold_law = None
+        if error is JobError.FEEDBACK_LOST:
+            self._lost(Outcome.FEEDBACK_LOST, reason)
+        elif error is JobError.STOPPED:
+            self._set_state(State.FAULT, error)
+        elif error is JobError.JOB_FAILED:
+            # The experiment failed, the drives did not: enable them again (a job may have
+            # disabled them) and hold.
+            result, why = self.loop.enable()
+            self._set_state(State.DONE if result is None else State.FAULT, error)
+            if result is not None:
+                log.error("%s: %s", result.value, why)
+        else:
+            self.loop.shut_down(Outcome.DRIVE_FAULT)
+            self._set_state(State.FAULT, error)
+
+    def _merge_frames(self) -> None:
+        stats = self.bus.codec.stats
+        for name in ("tx", "rx", "ignored", "errors", "errors_by_id"):
+            getattr(self.lifetime_frames, name).update(getattr(stats, name))
+        self.bus.codec.stats = FrameStats()
+
+    def expect_cycles(self, cycles: int) -> None:
+        self._expected_cycles = self._job_cycles + cycles
+
+    def set_progress(self, fraction: float) -> None:
+        self.progress = min(max(fraction, 0.0), 1.0)
+
+    def measured(self) -> dict[str, float]:
+        return dict(self.loop.last_feedback.sensors)
+
+    def held_reference(self) -> dict[str, float]:
+        """What the rig holds now: the hold law's reference, else the measured position."""
+        if self.hold_law is not None:
+            _law, reference, t_after = self.hold_law
+            return dict(reference(t_after))
+        return self.measured()
+
+    def _hold_law(self) -> tuple[Any, Any, float]:
+        if self.hold_law is None:
+            law, reference = self.rig.hold(self.config, self.measured())
+            law.reset()
+            self.hold_law = (law, reference, -self.config.timing.period_s)
+        return self.hold_law
+
+    # ---- requests and status ---------------------------------------------------------
+
+    def _after_cycle(self) -> None:
+        if self.running:
+            self._job_cycles += 1
+            if self._expected_cycles:
+                self.progress = min(0.99, self._job_cycles / self._expected_cycles)
+        self._supervise()
+
+    def _supervise(self) -> None:
+        while self.bus.requests:
+            self._answer(self.bus.requests.pop(0))
+        now = self.clock()
+        if self._changed or now >= self._next_status:
+            self._send_status()
+            self._next_status = now + self.sup.status_period_s
+            self._changed = False
+        if now >= self._next_heartbeat:
+            self.bus.send_message(self.sup.heartbeat_message, {self.config.nmt_state_signal: 5})  # operational
+            self._next_heartbeat = now + 0.1
+
+    def _send_status(self) -> None:
+        s = self.sup.status_signals
+        self.bus.send_message(self.sup.status_message, {
+            s["state"]: self.sup.state_codes[self.state],
+            s["job"]: self.sup.job_codes.get(self.job_name, 0) if self.job_name else 0,
+            s["job_counter"]: self.job_counter,
+            s["request_counter"]: self.request_counter,
+            s["error"]: self.sup.error_codes[self.error],
+            s["progress"]: round(100 * self.progress),
+        })
+
+    def _answer(self, request: Rx | RxError) -> None:
+        if isinstance(request, RxError):
+            error = (JobError.BAD_COUNTER if request in COUNTER_ERRORS else
+                     JobError.PARAMETER_OUT_OF_RANGE if request is RxError.OUT_OF_RANGE else JobError.BAD_FRAME)
+            self._refuse(self.request_counter, error, f"request frame rejected: {request.value}")
+            return
+        counter = int(request.signals[self.config.counter_signal])
+        code = int(request.signals[self.sup.job_signal])
+        name = self.sup.job_names.get(code)
+        job = self.jobs.get(name)
+        if job is None:
+            self._refuse(counter, JobError.UNKNOWN_JOB, f"job code {code} ({name or 'not in the DBC'}) is not a job of the {self.rig.title}")
+            return
+        if self.running or self.pending is not None:
+            self._refuse(counter, JobError.BUSY, f"{name}: job {self.job_counter} {self.job_name} is running")
+            return
+        if self.state in (State.CONNECTING, State.ENABLING) or (self.state is State.FAULT and not job.resets_faults):
+            self._refuse(counter, JobError.NOT_READY, f"{name}: the controller is {self.state.value}")
+            return
+        parameters, problem = self._parameters(job, request.signals)
+        if problem is None:
+            problem = job.check(self.config, parameters)
+        if problem is not None:
+            self._refuse(counter, JobError.PARAMETER_OUT_OF_RANGE, f"{name}: {problem}")
+            return
+        self.request_counter, self.error = counter, JobError.NONE
+        self._changed = True
+        self.pending = pending = _Pending(job, counter, parameters)
+        log.info("request %d accepted: %s %s", counter, name, _describe(parameters))
+        if job.prepare is None:
+            pending.ready.set()
+        elif self.pacing is Pacing.REALTIME and self.state is not State.FAULT:
+            # Prepare while the rig is held: SYNC must not pause for a law's design.
+            threading.Thread(target=self._prepare, args=(pending,), daemon=True).start()
+        else:
+            self._prepare(pending)
+
+    def _prepare(self, pending: _Pending) -> None:
+        try:
+            pending.prepared = pending.job.prepare(self.config, pending.parameters)
+        except ValueError as exc:
+            pending.error = str(exc)
+        finally:
+            pending.ready.set()
+
+    def _parameters(self, job: Job, signals) -> tuple[dict[str, Any], str | None]:
+        mapping = self.sup.job_parameters[job.name]
+        values: dict[str, Any] = {}
+        for p in job.parameters:
+            raw = float(signals[mapping[p.key]])
+            if p.choices:
+                named = self.sup.choice_names(self.config.db, mapping[p.key]).get(int(raw))
+                if named not in p.choices:
+                    return values, f"{p.key} = {raw:g} is none of {', '.join(p.choices)}"
+                values[p.key] = named
+                continue
+            if (p.minimum is not None and raw < p.minimum - 1e-12) or (p.maximum is not None and raw > p.maximum + 1e-12):
+                return values, f"{p.key} = {raw:g} {p.unit} outside [{p.minimum:g}, {p.maximum:g}] {p.unit}".replace("  ", " ")
+            values[p.key] = raw
+        return values, None
+
+    def _refuse(self, counter: int, error: JobError, why: str) -> None:
+        assert error in REFUSALS
+        log.warning("request %d refused (%s): %s", counter, error.value, why)
+        self.request_counter, self.error = counter, error
+        self._changed = True
+
+    def _set_state(self, state: State, error: JobError | None = None) -> None:
+        if state is not self.state:
+            log.info("state: %s", state.value)
+        self.state = state
+        if error is not None:
+            self.error = error
+        self._changed = True
+        self._supervise()  # the status at once, also where no cycle runs
+
+
+class _NoLaw:
+    """The loop's law before any job (connect and enable command no setpoints)."""
+
+    def reset(self) -> None:
+        pass
+
+    def update(self, t, references, measurements):
+        return {}
+
+
+def _describe(parameters: dict[str, Any]) -> str:
+    return ", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}" for k, v in parameters.items()) or "(no parameters)"
+
+
+if __name__ == "__main__":
+    sys.exit(main())

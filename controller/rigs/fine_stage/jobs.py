@@ -1,0 +1,179 @@
+"""The jobs the fine stage's controller daemon offers a host, and how it holds the stage.
+
+step: the paper's x step (amplitude, virtual actuation point L_fx, decoupling) from where the
+stage is held, with its metrics, plot and trace; move: x to a target, theta_y held at 0;
+identify: the frequency-response identification (controller/rigs/fine_stage/identification.py)
+at the configured points or one L_fx, open or closed loop; reset. Between jobs the last job's
+PIDs hold its final reference; before the first, the step scenario's PIDs hold the measured x.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+from dataclasses import replace
+from typing import Any
+
+from controller.identification.report import verdict
+from controller.identification.run import IdentificationFailed
+from controller.loop import Trace
+from controller.results import write_trace_csv
+from controller.rig import RESET, Job, JobContext, JobFailed, JobOutcome, Parameter
+from controller.rigs.fine_stage.config import DECOUPLING_MODES, ControllerConfig, load_controller_config
+from controller.rigs.fine_stage.identification import IDENTIFICATION, stabiliser
+from controller.rigs.fine_stage.law import build_decoupler, build_fine_stage_law
+from controller.rigs.fine_stage.results import build_results
+
+L_FX_RANGE = (-0.2, 0.2)  # m: what the request carries; the decoupler's reach is checked per config
+MAX_STEP_M = 1e-3  # CHOSEN: a fine stage's stroke is small; the sensor's DBC range is +-10 mm
+MAX_DURATION_S = 25.0
+
+
+def load_config(path: str, period_s: float | None) -> ControllerConfig:
+    return load_controller_config(path, period_s=period_s)
+
+
+def hold(config: ControllerConfig, measured: dict[str, float]):
+    """The step scenario's PIDs at the measured x, theta_y at 0 (cheap: no margin analysis)."""
+    law = stabiliser(config, build_decoupler(config))
+    target = {"x_m": measured.get("x_m", 0.0), "theta_y": 0.0}
+    return law, lambda t: target
+
+
+# ---- step and move -------------------------------------------------------------------------
+
+
+def _job_config(config: ControllerConfig, p: dict[str, Any], step_m: float | None) -> ControllerConfig:
+    decoupling = config.actuation.decoupling if p.get("decoupling", "config") == "config" else p["decoupling"]
+    L_fx = p.get("L_fx", config.actuation.L_fx)
+    scenario = replace(config.scenario, duration_s=p.get("duration") or config.scenario.duration_s)
+    if step_m is not None:
+        scenario = replace(scenario, step_m=step_m)
+    return replace(config, actuation=replace(config.actuation, L_fx=L_fx, decoupling=decoupling), scenario=scenario)
+
+
+def _check_reach(config: ControllerConfig, p: dict[str, Any]) -> str | None:
+    try:
+        build_decoupler(_job_config(config, p, None))
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
+def _prepare_step(config: ControllerConfig, p: dict[str, Any]):
+    cfg = _job_config(config, p, p["amplitude"] or config.scenario.step_m)
+    law, design = build_fine_stage_law(cfg)
+    return cfg, law, design
+
+
+def _shifted(trace: Trace, x0: float) -> Trace:
+    """The trace with x measured from x0, for metrics of a step that starts at x0."""
+    if x0 == 0.0:
+        return trace
+    shifted = copy.copy(trace)
+    for name in ("measured", "true", "references"):
+        values = dict(getattr(trace, name))
+        if "x_m" in values:
+            values["x_m"] = [v - x0 for v in values["x_m"]]
+        setattr(shifted, name, values)
+    return shifted
+
+
+def _run_step(ctx: JobContext, cfg: ControllerConfig, law, design, x0: float, title: str, step_at_s: float) -> tuple[dict, Any]:
+    scenario = cfg.scenario
+    target = x0 + scenario.step_m
+
+    def reference(t: float) -> dict[str, float]:
+        return {"x_m": target if t >= step_at_s else x0, "theta_y": 0.0}
+
+    run = ctx.closed_loop(law, reference, scenario.duration_s)
+    metrics_cfg = replace(cfg, scenario=replace(scenario, step_at_s=step_at_s))
+    results = build_results(metrics_cfg, ctx.pacing, replace(run, trace=_shifted(run.trace, x0)), ctx.bus, design)
+    results["start_x_m"] = x0
+    write_trace_csv(run.trace, ctx.out / "trace.csv")
+    if run.trace.t:
+        from controller.evaluation.plot import plot_step  # matplotlib only here
+
+        plot_step(_shifted(run.trace, x0), title, ctx.out / "plot.png")
+    last_t = (len(run.trace.t) - 1) * cfg.timing.period_s
+    return results, (law, lambda t: {"x_m": target, "theta_y": 0.0}, last_t)
+
+
+def _step(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
+    cfg, law, design = ctx.prepared
+    x0 = ctx.held_reference().get("x_m", 0.0)
+    a = cfg.actuation
+    title = f"fine stage: {cfg.scenario.step_m * 1e6:g} um step, {a.decoupling}, L_fx = {a.L_fx:.3f} m"
+    results, hold_after = _run_step(ctx, cfg, law, design, x0, title, cfg.scenario.step_at_s)
+    m = results["metrics"]["true"] or results["metrics"]["measured"]
+    x, th = m["x"], m["theta_y"]
+    verdict = (f"step {cfg.scenario.step_m * 1e6:g} um at L_fx = {a.L_fx:g} m ({a.decoupling}): "
+               f"x overshoot {x['overshoot_percent']:.2f} %, settling {_s(x['settling_time_s'])}; "
+               f"theta_y peak {th['peak_rad'] * 1e6:.1f} urad, settling {_s(th['settling_time_s'])}")
+    return JobOutcome(x["settling_time_s"] is not None, verdict, results, hold=hold_after)
+
+
+def _prepare_move(config: ControllerConfig, p: dict[str, Any]):
+    cfg = _job_config(config, p, None)
+    law, design = build_fine_stage_law(cfg)
+    return cfg, law, design
+
+
+def _move(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
+    cfg, law, design = ctx.prepared
+    x0 = ctx.held_reference().get("x_m", 0.0)
+    cfg = replace(cfg, scenario=replace(cfg.scenario, step_m=p["target"] - x0))
+    title = f"fine stage: move from x = {x0 * 1e6:.3f} um to {p['target'] * 1e6:.3f} um"
+    results, hold_after = _run_step(ctx, cfg, law, design, x0, title, 0.0)
+    m = results["metrics"]["true"] or results["metrics"]["measured"]
+    final = ctx.measured().get("x_m")
+    error_nm = None if final is None else (final - p["target"]) * 1e9
+    results["final_error_m"] = None if final is None else final - p["target"]
+    verdict = (f"move to x = {p['target'] * 1e6:g} um: final error {error_nm:.0f} nm (measured), "
+               f"settling {_s(m['x']['settling_time_s'])}, theta_y peak {m['theta_y']['peak_rad'] * 1e6:.1f} urad"
+               if error_nm is not None else "move: no final measurement")
+    return JobOutcome(m["x"]["settling_time_s"] is not None, verdict, results, hold=hold_after)
+
+
+def _s(value: float | None) -> str:
+    return "never" if value is None else f"{value:.3f} s"
+
+
+# ---- identification ------------------------------------------------------------------------
+
+
+def _identify(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
+    if ctx.identification is None:
+        raise JobFailed("job_failed", "no identification config: start the daemon with --identification")
+    config, plan, args = ctx.identification
+    if p["points"] == "this_L_fx":
+        plan = replace(plan, L_fx=(p["L_fx"],))
+    if p["loop"] != "config":
+        plan = replace(plan, closed_loop=p["loop"] == "closed_loop")
+    ctx.expect_cycles(round(len(plan.L_fx) * 2 * plan.experiment_s / config.timing.period_s))
+    try:
+        identified = IDENTIFICATION.run(config, plan, ctx.bus, ctx.pacing, ctx.should_stop)
+    except IdentificationFailed as exc:
+        raise JobFailed(exc.outcome.value, str(exc)) from None
+    report = IDENTIFICATION.write(argparse.Namespace(**{**vars(args), "out": str(ctx.out)}), config, plan, ctx.pacing,
+                                  identified, ctx.bus)
+    return JobOutcome(report["passed"], verdict(report), report, reenable=True)
+
+
+def _check_identify(config: ControllerConfig, p: dict[str, Any]) -> str | None:
+    return _check_reach(config, {"L_fx": p["L_fx"]}) if p["points"] == "this_L_fx" else None
+
+
+_DURATION = Parameter("duration", "s", 0.0, MAX_DURATION_S)
+JOBS = (
+    Job("step", "x step from the held position, theta_y held at 0: metrics, plot, trace",
+        (Parameter("amplitude", "m", -MAX_STEP_M, MAX_STEP_M), Parameter("L_fx", "m", *L_FX_RANGE),
+         Parameter("decoupling", choices=("config", *DECOUPLING_MODES)), _DURATION),
+        _step, check=_check_reach, prepare=_prepare_step),
+    Job("move", "x to a target (theta_y held at 0), the step scenario's PIDs",
+        (Parameter("target", "m", -MAX_STEP_M, MAX_STEP_M), _DURATION), _move, prepare=_prepare_move),
+    Job("identify", "frequency-response identification through the bus, checked against the model",
+        (Parameter("L_fx", "m", *L_FX_RANGE), Parameter("points", choices=("configured", "this_L_fx")),
+         Parameter("loop", choices=("config", "open_loop", "closed_loop"))), _identify, check=_check_identify),
+    RESET,
+)
