@@ -25,7 +25,7 @@ class Command:
 
 COMMANDS: dict[str, Command] = {
     "emulator": Command("emulator.cli", "the emulator daemon: a rig's drives and sensors as CAN nodes (the rig named by --config)"),
-    "controller": Command("controller.cli", "the controller daemon of the rig its --config names"),
+    "controller": Command("controller.daemon", "the motion controller daemon of the rig its --config names: holds the rig, runs the jobs a host requests over the bus"),
     "identify": Command("controller.identify_cli", "the controller side of a frequency-response identification through the bus (any rig)"),
     "run": Command("launcher.cli", "start an emulator and a controller as two processes and run a job (canrig run --help)"),
     "benchmark": Command("benchmarks.loop_benchmark", "the realtime loop benchmark, with its baselines measured in the same run"),

@@ -1,8 +1,9 @@
-"""canrig-contour: paper 003's four control configurations on the circle, as two processes each.
+"""canrig run contour: paper 003's four control configurations on the circle, as two processes each.
 
 For each feedrate it runs the servo alone, with friction compensation (alpha 0.5 and 0.8), with
-cross-coupling (nominal and +50 % gains) and with both, each as an emulator + controller pair
-over the bus, then writes the table of IAE / ITAE and the performance factors
+cross-coupling (nominal and +50 % gains) and with both, each as a fresh emulator + controller
+daemon pair (the table compares runs from the same rest position) with one `circle` job
+requested over the bus, then writes the table of IAE / ITAE and the performance factors
 P = metric / metric(servo only), with P_cc * P_fc beside P_cc,fc (the paper's claim is that they
 are close), and plots the contour error around the circle for the four configurations.
 It imports neither side.
@@ -16,13 +17,14 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from launcher.step import bus_arguments, run_pair
+from launcher.host import HostError, bus_arguments, run_one_job
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "xy_table"
 FEEDRATES_M_MIN = (0.88, 1.94)  # low and high, reconstructed (rigs/xy_table/controller.toml)
 ALPHAS = (0.5, 0.8)
 CROSS_COUPLING_FACTORS = (1.0, 1.5)
 METRICS = ("iae_m_s", "itae_m_s2")
+JOB_TIMEOUT_S = 600.0
 
 
 @dataclass(frozen=True)
@@ -36,10 +38,9 @@ class Configuration:
             [f"fc{self.alpha:g}"] if self.alpha else [])
         return "+".join(parts) or "servo"
 
-    def arguments(self) -> list[str]:
-        cc = ["--cross-coupling", "on", "--cross-coupling-factor", str(self.cross_coupling_factor)] \
-            if self.cross_coupling_factor else ["--cross-coupling", "off"]
-        return ["--alpha", str(self.alpha), *cc]
+    def parameters(self, feedrate: float) -> dict[str, float]:
+        """The circle job's parameters (cross_coupling 0 = off)."""
+        return {"feedrate": feedrate, "alpha": self.alpha, "cross_coupling": self.cross_coupling_factor or 0.0}
 
 
 def configurations() -> list[Configuration]:
@@ -57,6 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
     parser.add_argument("--controller-config", default=str(RIG_DIR / "controller.toml"))
     parser.add_argument("--no-plots", action="store_true")
+    parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep", help="default: %(default)s")
+    parser.add_argument("--period", type=float, help="control period in s (both daemons)")
     parser.add_argument("-i", "--interface", default="udp_multicast")
     parser.add_argument("-c", "--channel", help="bus channel (default: a fresh multicast group and port per run)")
     return parser
@@ -64,15 +67,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run_configuration(args: argparse.Namespace, feedrate: float, configuration: Configuration, out: Path) -> dict:
     tag = f"{feedrate:g}_{configuration.name}"
-    bus = bus_arguments(args.interface, args.channel)
-    emulator_cmd = [sys.executable, "-m", "emulator", "--config", args.emulator_config, *bus]
-    controller_cmd = [sys.executable, "-m", "controller.rigs.xy_table.cli", "--config", args.controller_config, *bus,
-                      "--feedrate", str(feedrate), *configuration.arguments(), "--results", str(out / f"run_{tag}.json"),
-                      "--json"]
-    done = run_pair(emulator_cmd, controller_cmd, out, tag)
-    if done.returncode != 0 or not done.stdout.strip():
-        raise SystemExit(f"canrig-contour: {tag} failed (status {done.returncode}); see {out}/controller_{tag}.log")
-    return json.loads(done.stdout)
+    common = ["--pacing", args.pacing] + (["--period", str(args.period)] if args.period else [])
+    emulator_args = ["--config", args.emulator_config, *common]
+    try:
+        results, _status = run_one_job(out, tag, emulator_args, args.controller_config, common,
+                                       bus_arguments(args.interface, args.channel), "circle", JOB_TIMEOUT_S,
+                                       **configuration.parameters(feedrate))
+    except HostError as exc:
+        raise SystemExit(f"canrig run contour: {tag}: {exc}") from None
+    (out / f"run_{tag}.json").write_text(json.dumps(results, indent=2) + "\n")
+    return results
 
 
 def performance_table(results: dict[str, dict]) -> list[dict]:
@@ -142,6 +146,8 @@ def main(argv: list[str] | None = None) -> int:
     (out / "contour_table.json").write_text(json.dumps(table, indent=2) + "\n")
     (out / "contour_table.md").write_text(markdown(table))
     print(markdown(table), end="")
+    runs = len(args.feedrates) * len(configurations())
+    print(f"canrig run contour: {runs} circles, table written to {out / 'contour_table.md'}", file=sys.stderr, flush=True)
     return 0
 
 

@@ -1,34 +1,41 @@
-"""canrig-friction-id: identify the XY table's friction through the bus, emulator and
-controller as two processes; prints the controller's JSON. It imports neither side."""
+"""canrig run friction-id: identify the XY table's friction through the bus: an emulator and a
+controller daemon as two processes, the `friction_id` job requested over the bus; prints the
+job's JSON and a one-line verdict with the identified levels. It imports neither side."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
-from launcher.step import bus_arguments, run_pair
+from launcher.host import HostError, bus_arguments, run_one_job
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "xy_table"
+JOB_TIMEOUT_S = 600.0
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="canrig run friction-id", description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="results/friction_id", help="directory for the results and logs")
+    parser.add_argument("--out", default="results/friction_id", help="directory for the results and logs (default: %(default)s)")
+    parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep", help="default: %(default)s")
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
     parser.add_argument("--controller-config", default=str(RIG_DIR / "controller.toml"))
     parser.add_argument("-i", "--interface", default="udp_multicast")
     parser.add_argument("-c", "--channel", help="bus channel (default: a fresh multicast group and port)")
     args = parser.parse_args(argv)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    bus = bus_arguments(args.interface, args.channel)
-    emulator_cmd = [sys.executable, "-m", "emulator", "--config", args.emulator_config, *bus]
-    controller_cmd = [sys.executable, "-m", "controller.rigs.xy_table.friction_id_cli", "--config", args.controller_config,
-                      *bus, "--results", str(out / "friction_id.json"), "--json"]
-    done = run_pair(emulator_cmd, controller_cmd, out, "friction_id")
-    print(done.stdout, end="")
-    return done.returncode
+    common = ["--pacing", args.pacing]
+    try:
+        results, _status = run_one_job(out, "friction_id", ["--config", args.emulator_config, *common], args.controller_config,
+                                       common, bus_arguments(args.interface, args.channel), "friction_id", JOB_TIMEOUT_S)
+    except HostError as exc:
+        print(f"canrig run friction-id: {exc}", file=sys.stderr)
+        return 1
+    (out / "friction_id.json").write_text(json.dumps(results, indent=2, sort_keys=True) + "\n")
+    print(json.dumps(results, sort_keys=True))
+    print(f"canrig run friction-id: {results['verdict']}", file=sys.stderr, flush=True)
+    return 0
 
 
 if __name__ == "__main__":

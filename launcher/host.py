@@ -129,6 +129,8 @@ class Host:
                                    self.counter_signal: counter, self.crc_signal: 0}
         mapping = self.parameters.get(job, {})
         for key, value in parameters.items():
+            if key not in mapping:
+                continue  # a parameter this rig's job does not have (one launcher serves every rig)
             name = mapping[key]
             sig = self.request.get_signal_by_name(name)
             if isinstance(value, str):

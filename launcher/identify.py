@@ -1,31 +1,38 @@
-"""canrig-identify: identify the emulated rig through the bus, emulator and controller as two processes.
+"""canrig run identify: identify a rig's frequency response through the bus, as two processes.
 
-Starts the emulator daemon on a bus of its own (a fresh udp_multicast group and port unless
-told otherwise), runs canrig-identify-controller against it (every option after the
-launcher's own goes to it), stops the emulator with SIGTERM, and exits with the
-controller's status. It imports neither side.
+Starts an emulator and a controller daemon (given the identification config) on a bus of their
+own, requests the `identify` job over the bus, waits for its status, copies the job's data and
+plots to --out, stops both daemons with SIGTERM, and ends with a one-line verdict: passed or
+failed against the model, with the worst error. The rig is the one the identification config's
+controller config names. Other options go to the daemon (--L-fx, --closed-loop, --periods, ...;
+see `canrig controller --help`). It imports neither side.
 """
 
 from __future__ import annotations
 
 import argparse
-import subprocess
+import json
+import shutil
 import sys
 from pathlib import Path
 
-from canwire.bus import fresh_udp_bus
-from launcher.step import EMULATOR_STOP_TIMEOUT_S, RIG_DIR, _env, wait_until_ready
+from launcher.host import HostError, bus_arguments, run_one_job
+
+RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "fine_stage"
+JOB_TIMEOUT_S = 3600.0
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="canrig run identify", description=__doc__.splitlines()[0],
-                                     epilog="Other options go to canrig-identify-controller (see its --help).")
-    parser.add_argument("--out", default="results/identify", help="directory for data, plots and logs")
-    parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep")
+                                     epilog="Other options go to the controller daemon (see canrig controller --help).")
+    parser.add_argument("--out", default="results/identify", help="directory for data, plots and logs (default: %(default)s)")
+    parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep", help="default: %(default)s")
     parser.add_argument("--period", type=float, help="control period in s (both daemons)")
     parser.add_argument("--command-delay", type=float, help="lockstep: emulator's command delay after SYNC, s")
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
-    parser.add_argument("--config", default=str(RIG_DIR / "identify.toml"), help="identification config")
+    parser.add_argument("--config", default=str(RIG_DIR / "identify.toml"), help="identification config (default: %(default)s)")
+    parser.add_argument("--check", action="store_true", help="exit 1 if the model comparison fails its tolerance")
+    parser.add_argument("--json", action="store_true", help="print the job's report as one JSON object on stdout")
     parser.add_argument("-i", "--interface", default="udp_multicast")
     parser.add_argument("-c", "--channel", help="bus channel (default: a fresh multicast group and port)")
     return parser
@@ -35,26 +42,29 @@ def main(argv: list[str] | None = None) -> int:
     args, passthrough = build_parser().parse_known_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    bus = ["--interface", args.interface] + (["--channel", args.channel] if args.channel else [])
-    if args.interface == "udp_multicast" and not args.channel:
-        group, port = fresh_udp_bus()
-        bus += ["--channel", group, "--port", str(port)]
     common = ["--pacing", args.pacing] + (["--period", str(args.period)] if args.period else [])
-    emulator_cmd = [sys.executable, "-m", "emulator", "--config", args.emulator_config, *bus, *common,
-                    "--results", str(out / "emulator.json")]
+    emulator_args = ["--config", args.emulator_config, *common, "--results", str(out / "emulator.json")]
     if args.command_delay is not None:
-        emulator_cmd += ["--command-delay", str(args.command_delay)]
-    controller_cmd = [sys.executable, "-m", "controller.identify_cli", "--config", args.config, *bus, *common,
-                      "--out", str(out), *passthrough]
-    with open(out / "emulator.log", "w") as emulator_log:
-        emulator = subprocess.Popen(emulator_cmd, stderr=emulator_log, env=_env())
-        try:
-            wait_until_ready(out / "emulator.log", emulator)
-            controller = subprocess.run(controller_cmd, env=_env())
-        finally:
-            emulator.terminate()
-            emulator.wait(timeout=EMULATOR_STOP_TIMEOUT_S)
-    return controller.returncode
+        emulator_args += ["--command-delay", str(args.command_delay)]
+    # The identification config extends the rig's controller config: the daemon runs on it.
+    controller_args = [*common, "--identification", args.config, *passthrough]
+    try:
+        report, _status = run_one_job(out, "identify", emulator_args, args.config, controller_args,
+                                      bus_arguments(args.interface, args.channel), "identify", JOB_TIMEOUT_S,
+                                      points="configured", loop="config")
+    except HostError as exc:
+        print(f"canrig run identify: identification ended with {exc}", file=sys.stderr, flush=True)
+        return 1
+    folder = Path(report["folder"])
+    for item in folder.iterdir():
+        if item.is_file() and item.name != "results.json":
+            shutil.copy2(item, out / item.name)
+    if args.json:
+        print(json.dumps(report, sort_keys=True), flush=True)
+    print(f"canrig run identify: {report['verdict']}", file=sys.stderr, flush=True)
+    if args.check and not report["passed"]:
+        return 1
+    return 0
 
 
 if __name__ == "__main__":

@@ -1,4 +1,10 @@
-"""Starting the two daemons as real OS processes on a bus of their own, for the tests."""
+"""Starting the two daemons as real OS processes on a bus of their own, for the tests.
+
+The controller is a daemon that takes jobs over the bus: `DaemonPair` starts an emulator and a
+controller daemon with a host (launcher.host.Host) beside them; `run_pair` runs one job on a fresh
+pair, translating the flags of the old one-scenario program (--L-fx, --decoupling, --duration,
+--trace, --plot, --json) into the job's parameters and the results' files.
+"""
 
 from __future__ import annotations
 
@@ -15,6 +21,8 @@ import can
 import numpy as np
 
 from canwire.bus import fresh_udp_bus
+from canwire.config import load_toml
+from launcher.host import Host, Status
 
 ROOT = Path(__file__).resolve().parent.parent
 RIGS = ROOT / "rigs"
@@ -66,11 +74,102 @@ def start_emulator(bus: AnyBus, tmp: Path, rig: str = "fine_stage", *extra: str)
     return subprocess.Popen(command, stderr=open(tmp / "emulator.log", "w"), env=env(), cwd=ROOT)
 
 
-def controller_command(bus: AnyBus, tmp: Path, rig: str | Path = "fine_stage", *extra: str) -> list[str]:
+def controller_config(rig: str | Path) -> Path:
     """`rig` names a rig under rigs/, or is the path of a controller config."""
-    config = rig if isinstance(rig, Path) else RIGS / rig / "controller.toml"
-    return [sys.executable, "-m", "controller", "--config", str(config), *bus.args(),
-            "--results", str(tmp / "controller.json"), *extra]
+    return rig if isinstance(rig, Path) else RIGS / rig / "controller.toml"
+
+
+def controller_command(bus: AnyBus, tmp: Path, rig: str | Path = "fine_stage", *extra: str) -> list[str]:
+    """The controller daemon, its job results under tmp/jobs."""
+    return [sys.executable, "-m", "controller", "--config", str(controller_config(rig)), *bus.args(),
+            "--results-dir", str(tmp / "jobs"), *extra]
+
+
+def start_controller(bus: AnyBus, tmp: Path, rig: str | Path = "fine_stage", *extra: str,
+                     environment: dict | None = None) -> subprocess.Popen:
+    return subprocess.Popen(controller_command(bus, tmp, rig, *extra), stderr=open(tmp / "controller.log", "w"),
+                            env=environment or env(), cwd=ROOT)
+
+
+class DaemonPair:
+    """An emulator and a controller daemon on one bus, and a host on it (`host`); both daemons
+    stopped with SIGTERM at the end, their exit statuses kept."""
+
+    def __init__(self, tmp: Path, rig: str = "fine_stage", controller_args: tuple[str, ...] = (),
+                 emulator_args: tuple[str, ...] = (), bus: AnyBus | None = None, config: Path | None = None):
+        self.tmp, self.rig = tmp, rig
+        self.controller_args, self.emulator_args = controller_args, emulator_args
+        self.bus = bus or UdpBus.fresh()
+        self.config = config or controller_config(rig)
+        self.controller_returncode: int | None = None
+        self.emulator_returncode: int | None = None
+
+    def __enter__(self) -> "DaemonPair":
+        self.tmp.mkdir(parents=True, exist_ok=True)
+        self.host_bus = self.bus.open()
+        self.host = Host(self.config, self.host_bus, log=lambda line: None)
+        self.emulator = start_emulator(self.bus, self.tmp, self.rig, *self.emulator_args)
+        self.controller = None
+        try:
+            wait_for_line(self.tmp / "emulator.log", EMULATOR_READY, 120.0, self.emulator)
+            self.controller = start_controller(self.bus, self.tmp, self.config, *self.controller_args)
+        except BaseException:
+            self.__exit__()
+            raise
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        if self.controller is not None:
+            self.controller_returncode = stop(self.controller)
+        self.emulator_returncode = stop(self.emulator)
+        self.host_bus.shutdown()
+
+    def restart_emulator(self, *extra: str) -> None:
+        """Kill the emulator (SIGKILL, as a crash) and start a fresh one on the same bus."""
+        self.emulator.kill()
+        self.emulator.wait()
+        (self.tmp / "emulator.log").rename(self.tmp / f"emulator.{self.emulator.pid}.log")
+        self.emulator = start_emulator(self.bus, self.tmp, self.rig, *(extra or self.emulator_args))
+        wait_for_line(self.tmp / "emulator.log", EMULATOR_READY, 120.0, self.emulator)
+
+    def job(self, job: str, timeout_s: float = 300.0, **parameters) -> tuple[Status, dict]:
+        """Request a job, wait for its end; its status and results.json."""
+        status = self.host.run(job, timeout_s, **parameters)
+        return status, read_json(self.folder(status.job_counter, job) / "results.json")
+
+    def folder(self, counter: int, job: str) -> Path:
+        return self.tmp / "jobs" / f"{counter:03d}_{job}"
+
+
+def job_of(config: Path) -> str:
+    """The scenario job of a rig's controller config: the fine stage's step, the XY table's circle."""
+    return {"xy_table": "circle"}.get(load_toml(config).values.get("rig", "fine_stage"), "step")
+
+
+def job_arguments(controller_args: tuple[str, ...]) -> tuple[list[str], dict, dict[str, str], bool]:
+    """The old one-scenario flags split into: daemon flags, the job's parameters, files to copy
+    from the job's folder (name -> target), and whether the results go to stdout (--json)."""
+    daemon, parameters, files, as_json = [], {}, {}, False
+    args = list(controller_args)
+    while args:
+        flag = args.pop(0)
+        if flag in ("--pacing", "--period"):
+            daemon += [flag, args.pop(0)]
+        elif flag == "--L-fx":
+            parameters["L_fx"] = float(args.pop(0))
+        elif flag == "--decoupling":
+            parameters["decoupling"] = args.pop(0)
+        elif flag == "--duration":
+            parameters["duration"] = float(args.pop(0))
+        elif flag == "--trace":
+            files["trace.csv"] = args.pop(0)
+        elif flag == "--plot":
+            files["plot.png"] = args.pop(0)
+        elif flag == "--json":
+            as_json = True
+        else:
+            raise ValueError(f"run_pair: no job parameter for {flag}")
+    return daemon, parameters, files, as_json
 
 
 def stop(process: subprocess.Popen, sig: int = signal.SIGTERM) -> int:
@@ -91,26 +190,34 @@ class Run:
     controller: dict | None
     emulator: dict | None
     emulator_returncode: int
+    daemon: dict | None = None  # the controller daemon's own report at exit (lifetime frames, jobs)
+    status: Status | None = None  # the job's final status
 
 
 def run_pair(tmp: Path, *controller_args: str, rig: str = "fine_stage", emulator_args: tuple[str, ...] = (),
              bus: AnyBus | None = None, controller_config: Path | None = None, timeout_s: float = 300.0) -> Run:
-    """Emulator in the background, controller to completion, emulator stopped with SIGTERM.
+    """A fresh emulator and controller daemon, the rig's scenario job (step or circle) requested
+    over the bus, both stopped with SIGTERM. The job's results land in tmp/controller.json
+    (returncode 0 if it ended done, 1 in fault), the daemon's own report in Run.daemon."""
+    config = controller_config or controller_config_of(rig)
+    daemon_args, parameters, files, as_json = job_arguments(controller_args)
+    pair = DaemonPair(tmp, rig, tuple(daemon_args), emulator_args, bus, config)
+    with pair:
+        status = pair.host.run(job_of(config), timeout_s, **parameters)
+    folder = pair.folder(status.job_counter, job_of(config))
+    results = read_json(folder / "results.json")
+    if results is not None:
+        (tmp / "controller.json").write_text(json.dumps(results))
+    for name, target in files.items():
+        if (folder / name).exists():
+            Path(target).write_bytes((folder / name).read_bytes())
+    stdout = json.dumps(results) if as_json and results is not None else ""
+    assert pair.controller_returncode == 0, (tmp / "controller.log").read_text()
+    return Run(0 if status.state == "done" else 1, stdout, (tmp / "controller.log").read_text(), results,
+               read_json(tmp / "emulator.json"), pair.emulator_returncode, read_json(tmp / "jobs" / "daemon.json"), status)
 
-    The controller starts once the emulator listens, so that no SYNC goes unheard (the nodes
-    must answer within the controller's startup timeout, and a slow machine is slow to import).
-    """
-    bus = bus or UdpBus.fresh()
-    tmp.mkdir(parents=True, exist_ok=True)
-    emulator = start_emulator(bus, tmp, rig, *emulator_args)
-    try:
-        wait_for_line(tmp / "emulator.log", EMULATOR_READY, timeout_s, emulator)
-        done = subprocess.run(controller_command(bus, tmp, controller_config or rig, *controller_args), capture_output=True,
-                              text=True, env=env(), cwd=ROOT, timeout=timeout_s)
-    finally:
-        emulator_returncode = stop(emulator)
-    return Run(done.returncode, done.stdout, done.stderr, read_json(tmp / "controller.json"),
-               read_json(tmp / "emulator.json"), emulator_returncode)
+
+controller_config_of = controller_config
 
 
 def read_json(path: Path) -> dict | None:

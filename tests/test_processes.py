@@ -56,8 +56,11 @@ def test_step_scenario_runs_over_two_processes(tmp_path):
     assert (tmp_path / "step.png").stat().st_size > 10_000
     # --json prints the same object the results file holds
     assert run.stdout.strip().startswith("{") and '"outcome": "completed"' in run.stdout
-    # Every SYNC the controller sent reached the emulator, and nothing was corrupted.
-    assert run.emulator["frames"]["rx"]["SYNC"] == results["frames"]["tx"]["SYNC"]
+    # Every SYNC the controller daemon sent (connect, enable, the job, the disable at SIGTERM)
+    # reached the emulator, and nothing was corrupted; the job's results count its own cycles.
+    assert run.emulator["frames"]["rx"]["SYNC"] == run.daemon["frames"]["tx"]["SYNC"] == run.daemon["total_cycles"]
+    assert results["frames"]["tx"]["SYNC"] == results["cycle_time"]["cycles"] == 1000
+    assert results["passed"] and results["verdict"].startswith("step 100 um at L_fx = 0 m")
     assert results["frames"]["errors_total"] == 0 and run.emulator["frames"]["errors_total"] == 0
     assert set(run.emulator["drive_states"].values()) == {"SWITCH_ON_DISABLED"}  # clean disable
     assert run.emulator_returncode == 0  # SIGTERM: a clean stop, its report written
@@ -81,7 +84,7 @@ def test_second_dbc_variant_needs_no_code_change(tmp_path):
     assert main.returncode == 0 and variant.returncode == 0, variant.stderr
     variant_db = load_dbc(str(ROOT / "dbc" / "fine_stage_variant.dbc"))
     assert all(m.is_extended_frame for m in variant_db.messages)
-    assert set(variant.controller["frames"]["tx"]) == {"StageSync", "AxisX1_Cmd", "AxisX2_Cmd", "AxisRy_Cmd"}
+    assert set(variant.controller["frames"]["tx"]) == {"StageSync", "AxisX1_Cmd", "AxisX2_Cmd", "AxisRy_Cmd", "HostJobSts", "CtrlHb"}
     assert variant.controller["frames"]["errors_total"] == 0
     m, v = metrics(main.controller), metrics(variant.controller)
     # Only the quantisation of the command (2 mN vs 1 mN) and of the sensors differs.
