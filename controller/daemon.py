@@ -17,11 +17,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import logging
+import os
 import shutil
 import sys
-import threading
 import time
+import traceback
 from pathlib import Path
 from typing import Any, Callable
 
@@ -123,8 +125,14 @@ def _load(rig: ControllerRig, args: argparse.Namespace, rig_flags: dict[str, tup
     identification = None
     if args.identification or Path(path).is_file():
         ident_args = argparse.Namespace(**{**vars(args), "config": str(path), "out": None})
-        ident_config, plan = rig.identification.load(ident_args)
-        identification = (ident_config, plan, ident_args)
+        try:
+            ident_config, plan = rig.identification.load(ident_args)
+            identification = (ident_config, plan, ident_args)
+        except ConfigError as exc:
+            if args.identification:
+                raise
+            # The default one does not fit (another period, say): no identify job, said once.
+            log.warning("no identify job: %s", exc)
     return config, identification
 
 
@@ -134,8 +142,19 @@ class _Pending:
     counter: int
     parameters: dict[str, Any]
     prepared: Any = None
-    ready: threading.Event = dataclasses.field(default_factory=threading.Event)
+    ready: "_Flag" = dataclasses.field(default_factory=lambda: _Flag())
     error: str | None = None
+
+
+class _Flag:
+    def __init__(self) -> None:
+        self._set = False
+
+    def set(self) -> None:
+        self._set = True
+
+    def is_set(self) -> bool:
+        return self._set
 
 
 class _Context:
@@ -163,6 +182,9 @@ class _Context:
 
     def held_reference(self) -> dict[str, float]:
         return self._daemon.held_reference()
+
+    def held_law(self):
+        return self._daemon.hold_law
 
     def expect_cycles(self, cycles: int) -> None:
         self._daemon.expect_cycles(cycles)
@@ -236,7 +258,10 @@ class Daemon:
             return
         self.hold_law = None  # hold where the rig is now
         self.bus.boot_ups.clear()  # the boot-ups of the nodes just connected
-        self._set_state(State.DONE if self.history else State.IDLE, JobError.NONE)
+        if self.history and self.history[-1]["state"] == State.DONE.value:
+            self._set_state(State.DONE, JobError.NONE)
+        else:  # no job yet, or the last one failed: its error stays until the next request
+            self._set_state(State.IDLE)
         log.info("holding; ready for jobs (%s)", ", ".join(self.jobs))
         if not self._ready_told:
             self.stop.notifier.ready(f"controlling {self.config.path.parent.name}, {self.pacing.value}: ready for jobs")
@@ -254,8 +279,7 @@ class Daemon:
         if self.pacing is Pacing.LOCKSTEP:
             self._wait(until=lambda: not keep_going())
         else:
-            law, reference, t_after = self._hold_law()
-            outcome, reason = self.loop.hold(law, reference, keep_going, t_after)
+            outcome, reason = self._hold(keep_going)
             if outcome is not None:
                 self._lost(outcome, reason)
                 return
@@ -331,11 +355,20 @@ class Daemon:
             self._changed = True
 
     def _job_done(self, entry: dict, outcome: JobOutcome, out: Path) -> None:
+        self.hold_law = outcome.hold
+        if outcome.report is not None:
+            if self.pacing is Pacing.REALTIME:
+                report = self._report_while_holding(entry, outcome, out)
+                if report is None:
+                    return
+                outcome.passed, outcome.verdict = report["passed"], report["verdict"]
+            else:
+                outcome.passed, outcome.verdict, outcome.results = outcome.report()
         entry.update(passed=outcome.passed, verdict=outcome.verdict, state=State.DONE.value)
-        write_json(out / "results.json", {**outcome.results, **entry})
+        if not (outcome.report is not None and self.pacing is Pacing.REALTIME):
+            write_json(out / "results.json", {**outcome.results, **entry})
         self.history.append(entry)
         log.info("job %d %s done: %s", entry["request_counter"], entry["job"], outcome.verdict)
-        self.hold_law = outcome.hold
         if outcome.reenable:
             result, reason = self.loop.enable()
             if result is not None:
@@ -345,6 +378,47 @@ class Daemon:
         self.progress = 1.0
         self._set_state(State.DONE, JobError.NONE)
 
+    def _report_while_holding(self, entry: dict, outcome: JobOutcome, out: Path) -> dict | None:
+        """The job's report in a forked child (it only computes and writes files, never touches
+        the bus) while this process holds the rig; the child's {"passed", "verdict"}."""
+        read_end, write_end = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # the child
+            code = 1
+            try:
+                os.close(read_end)
+                passed, verdict, results = outcome.report()
+                write_json(out / "results.json", {**results, **entry, "passed": passed, "verdict": verdict,
+                                                  "state": State.DONE.value})
+                os.write(write_end, json.dumps({"passed": passed, "verdict": verdict}).encode())
+                code = 0
+            except BaseException:
+                traceback.print_exc()
+            finally:
+                os._exit(code)
+        os.close(write_end)
+        status: list[int] = []
+
+        def child_running() -> bool:
+            if not status:
+                done_pid, code = os.waitpid(pid, os.WNOHANG)
+                if done_pid:
+                    status.append(code)
+            return not status and not self.stop()
+
+        lost, reason = self._hold(child_running)
+        if not status:
+            status.append(os.waitpid(pid, 0)[1])
+        with os.fdopen(read_end) as pipe:
+            text = pipe.read()
+        if lost is not None:
+            self._job_failed(entry, lost.value, reason, out)
+            return None
+        if status[0] != 0 or not text:
+            self._job_failed(entry, "job_failed", "its report failed (see the log)", out)
+            return None
+        return json.loads(text)
+
     def _job_failed(self, entry: dict, outcome_value: str, reason: str, out: Path) -> None:
         error = FAULT_OF.get(outcome_value, JobError.JOB_FAILED)
         entry.update(passed=False, verdict=f"{outcome_value}: {reason}", state=State.FAULT.value, error=error.value)
@@ -353,6 +427,7 @@ class Daemon:
         log.error("job %d %s ended in %s", entry["request_counter"], entry["job"], entry["verdict"])
         self.hold_law = None
         if error is JobError.FEEDBACK_LOST:
+            self._set_state(State.FAULT, error)  # the job's end on the bus, before reconnecting
             self._lost(Outcome.FEEDBACK_LOST, reason)
         elif error is JobError.STOPPED:
             self._set_state(State.FAULT, error)
@@ -388,6 +463,12 @@ class Daemon:
             _law, reference, t_after = self.hold_law
             return dict(reference(t_after))
         return self.measured()
+
+    def _hold(self, keep_going: Callable[[], bool]) -> tuple[Outcome | None, str]:
+        law, reference, t_after = self._hold_law()
+        result = self.loop.hold(law, reference, keep_going, t_after)
+        self.hold_law = (law, reference, self.loop.hold_t)
+        return result
 
     def _hold_law(self) -> tuple[Any, Any, float]:
         if self.hold_law is None:
@@ -430,8 +511,11 @@ class Daemon:
 
     def _answer(self, request: Rx | RxError) -> None:
         if isinstance(request, RxError):
+            # A request of the right length that cantools cannot decode selects no multiplexed
+            # layout: its job code is in no value table of the DBC.
             error = (JobError.BAD_COUNTER if request in COUNTER_ERRORS else
-                     JobError.PARAMETER_OUT_OF_RANGE if request is RxError.OUT_OF_RANGE else JobError.BAD_FRAME)
+                     JobError.PARAMETER_OUT_OF_RANGE if request is RxError.OUT_OF_RANGE else
+                     JobError.UNKNOWN_JOB if request is RxError.UNDECODABLE else JobError.BAD_FRAME)
             self._refuse(self.request_counter, error, f"request frame rejected: {request.value}")
             return
         counter = int(request.signals[self.config.counter_signal])
@@ -459,11 +543,8 @@ class Daemon:
         log.info("request %d accepted: %s %s", counter, name, _describe(parameters))
         if job.prepare is None:
             pending.ready.set()
-        elif self.pacing is Pacing.REALTIME and self.state is not State.FAULT:
-            # Prepare while the rig is held: SYNC must not pause for a law's design.
-            threading.Thread(target=self._prepare, args=(pending,), daemon=True).start()
         else:
-            self._prepare(pending)
+            self._prepare(pending)  # cheap by contract: SYNC waits for it in realtime
 
     def _prepare(self, pending: _Pending) -> None:
         try:

@@ -177,11 +177,13 @@ class ControlLoop:
         held = {role: 0.0 for role in self.config.drives}
         held.update(self._controlled_setpoints)
         stale, i = 0, 1
+        self.hold_t = t_after  # the law time the hold reached (a later hold goes on from it)
         while keep_going():
             t = t_after + i * self.period
             feedback = self._cycle(lambda fb: self._commands_of(law, reference, t, fb, held))
             i += 1
             stale = 0 if self.bus.is_complete(feedback) else stale + 1
+            self.hold_t = t
             outcome = self._lost_or_faulted(stale, feedback)
             if outcome is not None:
                 return outcome

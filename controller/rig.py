@@ -70,6 +70,9 @@ class JobContext(Protocol):
     def held_reference(self) -> dict[str, float]:
         """What the rig holds now (the last job's final reference; else the measured position)."""
 
+    def held_law(self) -> tuple[Law, Reference, float] | None:
+        """The law holding the rig and the law time it is at, if one has run (None: at rest, fresh)."""
+
     def expect_cycles(self, cycles: int) -> None:
         """For the status's progress: how many more cycles the job will take."""
 
@@ -87,6 +90,24 @@ class JobOutcome:
     # The job ran loops of its own that disabled the drives at their end (an identification):
     # the daemon enables them again before holding.
     reenable: bool = False
+    # The work after the loop (a design analysis, plots, the trace file), returning the final
+    # (passed, verdict, results): in realtime the daemon runs it in a child process while it
+    # holds the rig (SYNC must not pause for a second of numpy and matplotlib), else inline.
+    report: Callable[[], tuple[bool, str, dict]] | None = None
+
+
+class ContinuedLaw:
+    """A law that goes on from where it is (bumpless transfer: its integrators keep the effort
+    that holds the rig): no reset at the job's start, its time continues after t0."""
+
+    def __init__(self, law: Law, t0: float):
+        self.law, self.t0 = law, t0
+
+    def reset(self) -> None:
+        pass
+
+    def update(self, t: float, references: dict[str, float], measurements: dict[str, float]) -> dict[str, float]:
+        return self.law.update(self.t0 + t, references, measurements)
 
 
 class JobFailed(RuntimeError):
@@ -107,9 +128,9 @@ class Job:
     # Checks that need the config (e.g. an actuation point the decoupler can reach): a reason to
     # refuse the request with parameter_out_of_range, or None.
     check: Callable[[BusMap, dict[str, Any]], str | None] = lambda _config, _params: None
-    # Work before the loop starts (a law's design, a config with the job's parameters), done while
-    # the rig is held (realtime: in a thread, so SYNC does not pause); a ValueError refuses the
-    # request. Its result is the context's `prepared`.
+    # Work before the loop starts (the law, a config with the job's parameters): must be cheap,
+    # as SYNC waits for it in realtime (leave analyses to the outcome's `report`); a ValueError
+    # refuses the request. Its result is the context's `prepared`.
     prepare: Callable[[BusMap, dict[str, Any]], Any] | None = None
     resets_faults: bool = False  # `reset`: the one job taken in fault
 

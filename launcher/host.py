@@ -157,8 +157,11 @@ class Host:
                 shown["progress"] = status.progress
                 self.log(f"{job} {counter}: {status.progress} %")
 
-        return self.wait(lambda s: s.job_counter == counter and s.state in ("done", "fault"), timeout_s,
-                         f"ending job {counter}", note)
+        # The end: done or fault; a job that lost its feedback is then reconnecting (or already
+        # idle again, its error kept), which also ends it.
+        return self.wait(lambda s: s.job_counter == counter and (s.state in ("done", "fault") or
+                                                                  (s.state in ("connecting", "idle") and s.error != "none")),
+                         timeout_s, f"ending job {counter}", note)
 
     def _decode_status(self, frame: can.Message) -> Status | None:
         try:

@@ -17,11 +17,11 @@ from typing import Any
 from controller.identification.report import verdict
 from controller.identification.run import IdentificationFailed
 from controller.loop import Trace
-from controller.results import write_trace_csv
-from controller.rig import RESET, Job, JobContext, JobFailed, JobOutcome, Parameter
+from controller.results import common_results, write_trace_csv
+from controller.rig import RESET, ContinuedLaw, Job, JobContext, JobFailed, JobOutcome, Parameter
 from controller.rigs.fine_stage.config import DECOUPLING_MODES, ControllerConfig, load_controller_config
 from controller.rigs.fine_stage.identification import IDENTIFICATION, stabiliser
-from controller.rigs.fine_stage.law import build_decoupler, build_fine_stage_law
+from controller.rigs.fine_stage.law import FineStageLaw, build_decoupler, build_fine_stage_law
 from controller.rigs.fine_stage.results import build_results
 
 L_FX_RANGE = (-0.2, 0.2)  # m: what the request carries; the decoupler's reach is checked per config
@@ -60,10 +60,18 @@ def _check_reach(config: ControllerConfig, p: dict[str, Any]) -> str | None:
     return None
 
 
+def _prepare(config: ControllerConfig, p: dict[str, Any], step_m: float | None):
+    """The job's config and law (cheap: gains in closed form; the margin analysis is in the report)."""
+    cfg = _job_config(config, p, step_m)
+    return cfg, stabiliser(cfg, build_decoupler(cfg))
+
+
 def _prepare_step(config: ControllerConfig, p: dict[str, Any]):
-    cfg = _job_config(config, p, p["amplitude"] or config.scenario.step_m)
-    law, design = build_fine_stage_law(cfg)
-    return cfg, law, design
+    return _prepare(config, p, p["amplitude"] or config.scenario.step_m)
+
+
+def _prepare_move(config: ControllerConfig, p: dict[str, Any]):
+    return _prepare(config, p, None)
 
 
 def _shifted(trace: Trace, x0: float) -> Trace:
@@ -79,15 +87,37 @@ def _shifted(trace: Trace, x0: float) -> Trace:
     return shifted
 
 
-def _run_step(ctx: JobContext, cfg: ControllerConfig, law, design, x0: float, title: str, step_at_s: float) -> tuple[dict, Any]:
-    scenario = cfg.scenario
-    target = x0 + scenario.step_m
+def _bumpless(ctx: JobContext, law: FineStageLaw, period_s: float):
+    """The job's law: the holding PIDs with the job's decoupler, going on from their state (the
+    gains depend on the loops, not on L_fx); the fresh law if nothing has held the stage yet."""
+    held = ctx.held_law()
+    if held is None:
+        return law
+    holding, _reference, t_after = held
+    inner = holding.law if isinstance(holding, ContinuedLaw) else holding
+    t0 = t_after + period_s + (holding.t0 if isinstance(holding, ContinuedLaw) else 0.0)
+    if not isinstance(inner, FineStageLaw):
+        return law
+    return ContinuedLaw(FineStageLaw(inner.pid_x, inner.pid_theta, law.decoupler), t0)
+
+
+def _run_step(ctx: JobContext, cfg: ControllerConfig, law, x0: float, step_at_s: float):
+    """The closed loop of a step from x0 by cfg.scenario.step_m; (run, what holds after it)."""
+    target = x0 + cfg.scenario.step_m
+    law = _bumpless(ctx, law, cfg.timing.period_s)
 
     def reference(t: float) -> dict[str, float]:
         return {"x_m": target if t >= step_at_s else x0, "theta_y": 0.0}
 
-    run = ctx.closed_loop(law, reference, scenario.duration_s)
-    metrics_cfg = replace(cfg, scenario=replace(scenario, step_at_s=step_at_s))
+    run = ctx.closed_loop(law, reference, cfg.scenario.duration_s)
+    last_t = (len(run.trace.t) - 1) * cfg.timing.period_s
+    return run, (law, lambda t: {"x_m": target, "theta_y": 0.0}, last_t)
+
+
+def _step_results(ctx: JobContext, cfg: ControllerConfig, run, x0: float, step_at_s: float, title: str) -> dict:
+    """Metrics (from x0), the design with its margins, the trace and the plot."""
+    metrics_cfg = replace(cfg, scenario=replace(cfg.scenario, step_at_s=step_at_s))
+    design = build_fine_stage_law(cfg)[1]
     results = build_results(metrics_cfg, ctx.pacing, replace(run, trace=_shifted(run.trace, x0)), ctx.bus, design)
     results["start_x_m"] = x0
     write_trace_csv(run.trace, ctx.out / "trace.csv")
@@ -95,44 +125,52 @@ def _run_step(ctx: JobContext, cfg: ControllerConfig, law, design, x0: float, ti
         from controller.evaluation.plot import plot_step  # matplotlib only here
 
         plot_step(_shifted(run.trace, x0), title, ctx.out / "plot.png")
-    last_t = (len(run.trace.t) - 1) * cfg.timing.period_s
-    return results, (law, lambda t: {"x_m": target, "theta_y": 0.0}, last_t)
+    return results
 
 
 def _step(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
-    cfg, law, design = ctx.prepared
+    cfg, law = ctx.prepared
     x0 = ctx.held_reference().get("x_m", 0.0)
-    a = cfg.actuation
-    title = f"fine stage: {cfg.scenario.step_m * 1e6:g} um step, {a.decoupling}, L_fx = {a.L_fx:.3f} m"
-    results, hold_after = _run_step(ctx, cfg, law, design, x0, title, cfg.scenario.step_at_s)
-    m = results["metrics"]["true"] or results["metrics"]["measured"]
-    x, th = m["x"], m["theta_y"]
-    verdict = (f"step {cfg.scenario.step_m * 1e6:g} um at L_fx = {a.L_fx:g} m ({a.decoupling}): "
-               f"x overshoot {x['overshoot_percent']:.2f} %, settling {_s(x['settling_time_s'])}; "
-               f"theta_y peak {th['peak_rad'] * 1e6:.1f} urad, settling {_s(th['settling_time_s'])}")
-    return JobOutcome(x["settling_time_s"] is not None, verdict, results, hold=hold_after)
+    run, hold_after = _run_step(ctx, cfg, law, x0, cfg.scenario.step_at_s)
 
+    def report() -> tuple[bool, str, dict]:
+        a = cfg.actuation
+        title = f"fine stage: {cfg.scenario.step_m * 1e6:g} um step, {a.decoupling}, L_fx = {a.L_fx:.3f} m"
+        results = _step_results(ctx, cfg, run, x0, cfg.scenario.step_at_s, title)
+        m = results["metrics"]["true"] or results["metrics"]["measured"]
+        x, th = m["x"], m["theta_y"]
+        verdict = (f"step {cfg.scenario.step_m * 1e6:g} um at L_fx = {a.L_fx:g} m ({a.decoupling}): "
+                   f"x overshoot {x['overshoot_percent']:.2f} %, settling {_s(x['settling_time_s'])}; "
+                   f"theta_y peak {th['peak_rad'] * 1e6:.1f} urad, settling {_s(th['settling_time_s'])}")
+        return x["settling_time_s"] is not None, verdict, results
 
-def _prepare_move(config: ControllerConfig, p: dict[str, Any]):
-    cfg = _job_config(config, p, None)
-    law, design = build_fine_stage_law(cfg)
-    return cfg, law, design
+    return JobOutcome(False, "", {}, hold=hold_after, report=report)
 
 
 def _move(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
-    cfg, law, design = ctx.prepared
+    cfg, law = ctx.prepared
     x0 = ctx.held_reference().get("x_m", 0.0)
+    already = abs(p["target"] - x0) < 1e-12  # already there: hold it for the duration, report the error
     cfg = replace(cfg, scenario=replace(cfg.scenario, step_m=p["target"] - x0))
-    title = f"fine stage: move from x = {x0 * 1e6:.3f} um to {p['target'] * 1e6:.3f} um"
-    results, hold_after = _run_step(ctx, cfg, law, design, x0, title, 0.0)
-    m = results["metrics"]["true"] or results["metrics"]["measured"]
+    run, hold_after = _run_step(ctx, cfg, law, x0, 0.0)
     final = ctx.measured().get("x_m")
-    error_nm = None if final is None else (final - p["target"]) * 1e9
-    results["final_error_m"] = None if final is None else final - p["target"]
-    verdict = (f"move to x = {p['target'] * 1e6:g} um: final error {error_nm:.0f} nm (measured), "
-               f"settling {_s(m['x']['settling_time_s'])}, theta_y peak {m['theta_y']['peak_rad'] * 1e6:.1f} urad"
-               if error_nm is not None else "move: no final measurement")
-    return JobOutcome(m["x"]["settling_time_s"] is not None, verdict, results, hold=hold_after)
+
+    def report() -> tuple[bool, str, dict]:
+        if already:
+            results = {"rig": "fine_stage", **common_results(cfg, ctx.pacing, run, ctx.bus), "start_x_m": x0}
+            write_trace_csv(run.trace, ctx.out / "trace.csv")
+            how = "already there"
+        else:
+            title = f"fine stage: move from x = {x0 * 1e6:.3f} um to {p['target'] * 1e6:.3f} um"
+            results = _step_results(ctx, cfg, run, x0, 0.0, title)
+            m = results["metrics"]["true"] or results["metrics"]["measured"]
+            how = f"settling {_s(m['x']['settling_time_s'])}, theta_y peak {m['theta_y']['peak_rad'] * 1e6:.1f} urad"
+        results["final_error_m"] = None if final is None else final - p["target"]
+        if final is None:
+            return False, "move: no final measurement", results
+        return True, f"move to x = {p['target'] * 1e6:g} um: final error {(final - p['target']) * 1e9:.0f} nm (measured), {how}", results
+
+    return JobOutcome(False, "", {}, hold=hold_after, report=report)
 
 
 def _s(value: float | None) -> str:

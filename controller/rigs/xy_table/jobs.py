@@ -21,6 +21,8 @@ from controller.identification.run import IdentificationFailed
 from controller.loop import Trace
 from controller.results import write_trace_csv
 from controller.rig import RESET, Job, JobContext, JobFailed, JobOutcome, Parameter
+from canwire.config import load_toml
+from controller.laws.cross_coupling import CrossCouplingGains
 from controller.rigs.xy_table.config import XYControllerConfig, load_xy_controller_config
 from controller.rigs.xy_table.friction_id import identify_all, model_levels
 from controller.rigs.xy_table.identification import IDENTIFICATION
@@ -65,11 +67,17 @@ def _shifted(trace: Trace, origin: dict[str, float]) -> Trace:
 
 
 def _prepare_circle(config: XYControllerConfig, p: dict[str, Any]) -> XYControllerConfig:
-    """The config with the job's modules (the cross-coupling gains come from the config file)."""
-    return load_xy_controller_config(
-        config.path, period_s=config.timing.period_s, feedrate_m_min=p["feedrate"] or None, alpha=p["alpha"],
-        cross_coupling=p["cross_coupling"] > 0, cross_coupling_factor=p["cross_coupling"] or None,
-    )
+    """The config with the job's modules (cheap: the cross-coupling gains are read from the
+    config file's TOML, not the whole config with its DBC)."""
+    cc = load_toml(config.path).section("cross_coupling")
+    gains = CrossCouplingGains(cc.get("W_P", float), cc.get("W_I", float), cc.get("W_D", float))
+    scenario = config.scenario
+    if p["feedrate"]:
+        feedrate = p["feedrate"] / 60.0
+        duration = scenario.revolutions * 2 * math.pi * scenario.radius_m / feedrate
+        scenario = replace(scenario, feedrate_m_s=feedrate, duration_s=duration)
+    return replace(config, scenario=scenario, friction_alpha=p["alpha"],
+                   cross_coupling=gains.scaled(p["cross_coupling"]) if p["cross_coupling"] else None)
 
 
 def _circle(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
@@ -84,22 +92,26 @@ def _circle(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
 
     law = ContouringLaw(cfg)
     run = ctx.closed_loop(law, reference, cfg.scenario.duration_s)
-    results = build_contour_results(cfg, ctx.pacing, replace(run, trace=_shifted(run.trace, origin)), ctx.bus, law)
-    results["origin_m"] = origin
-    write_trace_csv(run.trace, ctx.out / "trace.csv")
-    if "metrics" in results:
-        from controller.rigs.xy_table.plot import plot_contour_error  # matplotlib only here
-
-        plot_contour_error(results, ctx.out / "plot.png")
-    m = results.get("metrics", {})
-    cc = f"cross-coupling x{p['cross_coupling']:g}" if p["cross_coupling"] else "no cross-coupling"
-    verdict = (f"circle r = {cfg.scenario.radius_m * 1e3:g} mm at {cfg.scenario.feedrate_m_s * 60:g} m/min, "
-               f"alpha {p['alpha']:g}, {cc}: IAE {m.get('iae_m_s', math.nan) * 1e3:.3f} mm s, "
-               f"ITAE {m.get('itae_m_s2', math.nan) * 1e3:.3f} mm s^2, max contour error "
-               f"{m.get('max_m', math.nan) * 1e3:.3f} mm")
     end = reference(cfg.scenario.duration_s)
     last_t = (len(run.trace.t) - 1) * cfg.timing.period_s
-    return JobOutcome("metrics" in results, verdict, results, hold=(law, lambda t: end, last_t))
+
+    def report() -> tuple[bool, str, dict]:
+        results = build_contour_results(cfg, ctx.pacing, replace(run, trace=_shifted(run.trace, origin)), ctx.bus, law)
+        results["origin_m"] = origin
+        write_trace_csv(run.trace, ctx.out / "trace.csv")
+        if "metrics" in results:
+            from controller.rigs.xy_table.plot import plot_contour_error  # matplotlib only here
+
+            plot_contour_error(results, ctx.out / "plot.png")
+        m = results.get("metrics", {})
+        cc = f"cross-coupling x{p['cross_coupling']:g}" if p["cross_coupling"] else "no cross-coupling"
+        verdict = (f"circle r = {cfg.scenario.radius_m * 1e3:g} mm at {cfg.scenario.feedrate_m_s * 60:g} m/min, "
+                   f"alpha {p['alpha']:g}, {cc}: IAE {m.get('iae_m_s', math.nan) * 1e3:.3f} mm s, "
+                   f"ITAE {m.get('itae_m_s2', math.nan) * 1e3:.3f} mm s^2, max contour error "
+                   f"{m.get('max_m', math.nan) * 1e3:.3f} mm")
+        return "metrics" in results, verdict, results
+
+    return JobOutcome(False, "", {}, hold=(law, lambda t: end, last_t), report=report)
 
 
 # ---- move ----------------------------------------------------------------------------------
