@@ -421,7 +421,8 @@ class Daemon:
 
     def _job_failed(self, entry: dict, outcome_value: str, reason: str, out: Path) -> None:
         error = FAULT_OF.get(outcome_value, JobError.JOB_FAILED)
-        entry.update(passed=False, verdict=f"{outcome_value}: {reason}", state=State.FAULT.value, error=error.value)
+        entry.update(passed=False, verdict=f"{outcome_value}: {reason}", state=State.FAULT.value, error=error.value,
+                     outcome=outcome_value, reason=reason)
         write_json(out / "results.json", entry)
         self.history.append(entry)
         log.error("job %d %s ended in %s", entry["request_counter"], entry["job"], entry["verdict"])
@@ -579,6 +580,7 @@ class Daemon:
     def _set_state(self, state: State, error: JobError | None = None) -> None:
         if state is not self.state:
             log.info("state: %s", state.value)
+            self.stop.notifier.status(f"{state.value}" + (f", job {self.job_counter} {self.job_name}" if self.job_name else ""))
         self.state = state
         if error is not None:
             self.error = error

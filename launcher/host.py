@@ -77,15 +77,16 @@ class Host:
     def poll(self, timeout_s: float) -> Status | None:
         """The next valid status frame within timeout_s (others are skipped)."""
         deadline = time.monotonic() + timeout_s
-        while (remaining := deadline - time.monotonic()) > 0:
-            frame = self.bus.recv(timeout=remaining)
-            if frame is None or frame.arbitration_id != self.status_message.frame_id:
+        while True:
+            frame = self.bus.recv(timeout=max(deadline - time.monotonic(), 0.0))
+            if frame is None:
+                return None
+            if frame.arbitration_id != self.status_message.frame_id:
                 continue
             status = self._decode_status(frame)
             if status is not None:
                 self.last = status
                 return status
-        return None
 
     def wait(self, done: Callable[[Status], bool], timeout_s: float, what: str,
              on_status: Callable[[Status], None] | None = None) -> Status:

@@ -258,7 +258,7 @@ def realtime_held(run: Run, max_incomplete_fraction: float) -> tuple[bool, str]:
     """Did the machine hold the realtime rate? (A completed run with few late cycles.)"""
     if run.controller is None:
         raise AssertionError(f"the realtime run wrote no results: {run.stderr}")
-    if run.controller["outcome"] == "feedback_lost":
+    if run.controller.get("outcome") == "feedback_lost":  # the job failed: the daemon reconnects
         return False, run.controller["reason"]
     assert run.returncode == 0, run.stderr
     cycle_time = run.controller["cycle_time"]

@@ -19,8 +19,8 @@ from canwire.codec import BusCodec, load_dbc
 from canwire.crc8 import crc8_sae_j1850
 from daemons import (
     ROOT,
+    DaemonPair,
     UdpBus,
-    controller_command,
     env,
     read_json,
     cycles_missed_in,
@@ -114,95 +114,39 @@ def test_sigint_stops_the_emulator_cleanly(tmp_path):
     assert "stopping on SIGINT" in (tmp_path / "emulator.log").read_text()
 
 
-def test_a_dbc_edit_on_one_side_only_is_caught(tmp_path):
-    """The emulator on the variant DBC, the controller on the main one: nothing valid arrives."""
-    bus = UdpBus.fresh()
-    emulator = start_emulator(bus, tmp_path, "fine_stage_variant")
-    try:
-        done = subprocess.run(
-            controller_command(bus, tmp_path, "fine_stage", *SHORT), capture_output=True, text=True,
-            env=env(), cwd=ROOT, timeout=120,
-        )
-    finally:
-        stop(emulator)
-    assert done.returncode == 1
-    assert "no_answer" in done.stderr.splitlines()[-1]
-    # The emulator counted the controller's SYNCs as frames it does not know, and answered none.
-    emulator_frames = read_json(tmp_path / "emulator.json")["frames"]
-    assert emulator_frames["errors"]["unknown_id"] > 0 and emulator_frames["rx_total"] == 0
-
-
-def test_sigterm_stops_the_controller_cleanly(tmp_path):
-    bus = UdpBus.fresh()
-    emulator = start_emulator(bus, tmp_path)
-    log = tmp_path / "controller.log"
-    try:
-        controller = subprocess.Popen(
-            controller_command(bus, tmp_path, "fine_stage", "--duration", "600"),
-            stderr=open(log, "w"), env=env(), cwd=ROOT,
-        )
-        wait_for_line(log, "all drives operation enabled")
-        assert stop(controller, signal.SIGTERM) == 0
-    finally:
-        stop(emulator)
-    results = read_json(tmp_path / "controller.json")
-    assert results["outcome"] == "stopped"
-    assert read_json(tmp_path / "emulator.json")["drive_states"] == {
-        "vcm_x1": "SWITCH_ON_DISABLED", "vcm_x2": "SWITCH_ON_DISABLED", "theta_y": "SWITCH_ON_DISABLED",
-    }
-
-
-def test_killed_emulator_is_detected_and_the_controller_stops(tmp_path):
-    bus = UdpBus.fresh()
-    emulator = start_emulator(bus, tmp_path, "fine_stage", "--pacing", "realtime", "--period", str(REALTIME_PERIOD_S))
-    log = tmp_path / "controller.log"
-    controller = subprocess.Popen(
-        controller_command(bus, tmp_path, "fine_stage", "--duration", "600", "--pacing", "realtime", "--period", str(REALTIME_PERIOD_S)),
-        stderr=open(log, "w"), env=env(), cwd=ROOT,
-    )
-    try:
-        wait_for_line(log, "all drives operation enabled")
-        emulator.kill()
-        assert controller.wait(timeout=60) == 1
-    finally:
-        stop(controller)
-        stop(emulator)
-    last_line = log.read_text().strip().splitlines()[-1]
-    assert "feedback_lost" in last_line and "x_m" in last_line
-    assert read_json(tmp_path / "controller.json")["outcome"] == "feedback_lost"
+# A DBC edit on one side only, SIGTERM and a killed emulator: tests/test_daemon.py (the
+# controller is a daemon that stays up, reports and reconnects).
 
 
 def test_bad_frames_from_a_third_node_change_nothing(tmp_path):
-    """Junk on the bus during a lockstep run: counted by both daemons, trace bit-identical."""
+    """Junk on the bus during a lockstep job: counted by both daemons, trace bit-identical."""
     clean = run_pair(tmp_path / "clean", *SHORT, "--trace", str(tmp_path / "clean.csv"))
     assert clean.returncode == 0, clean.stderr
-
-    bus = UdpBus.fresh()
-    (tmp_path / "dirty").mkdir()
-    emulator = start_emulator(bus, tmp_path / "dirty")
-    controller = subprocess.Popen(
-        controller_command(bus, tmp_path / "dirty", "fine_stage", *SHORT, "--trace", str(tmp_path / "dirty.csv")),
-        stderr=open(tmp_path / "dirty" / "controller.log", "w"), env=env(), cwd=ROOT,
-    )
-    injector = bus.open()
-    try:
-        _inject_junk(injector, controller)
-        assert controller.wait(timeout=120) == 0
-    finally:
-        injector.shutdown()
-        stop(controller)
-        stop(emulator)
-    assert (tmp_path / "dirty.csv").read_bytes() == (tmp_path / "clean.csv").read_bytes()
+    injector = None
+    with DaemonPair(tmp_path / "dirty") as pair:
+        pair.host.wait_ready()
+        counter = pair.host.send("step", L_fx=0.0, duration=float(SHORT[1]))
+        injector = pair.bus.open()
+        try:
+            _inject_junk(injector, lambda: (s := pair.host.last) is not None and s.job_counter == counter
+                         and s.state in ("done", "fault"), pair.host)
+        finally:
+            injector.shutdown()
+        status = pair.host.last
+    assert status.state == "done" and status.error == "none"
+    folder = pair.folder(counter, "step")
+    assert (folder / "trace.csv").read_bytes() == (tmp_path / "clean.csv").read_bytes()
     emulator_errors = read_json(tmp_path / "dirty" / "emulator.json")["frames"]["errors"]
-    controller_errors = read_json(tmp_path / "dirty" / "controller.json")["frames"]["errors"]
+    controller_errors = read_json(folder / "results.json")["frames"]["errors"]
     for kind in ("unknown_id", "wrong_length", "bad_crc", "out_of_range"):
         assert emulator_errors.get(kind, 0) > 0, kind
     assert emulator_errors.get("repeated_counter", 0) + emulator_errors.get("stale_counter", 0) > 0
     assert controller_errors.get("bad_crc", 0) > 0 and controller_errors.get("wrong_length", 0) > 0
 
 
-def _inject_junk(bus: can.BusABC, controller: subprocess.Popen) -> None:
-    """While the controller runs, one bad frame of a rotating kind every few ms.
+def _inject_junk(bus: can.BusABC, done, host) -> None:
+    """While the controller's job runs (until `done()`, the host's last status says so), one bad
+    frame of a rotating kind every few ms.
 
     Genuine commands come about every millisecond, so no two junk frames land between two
     genuine ones on one ID (three counter rejects in a row would rightly resync the receiver).
@@ -215,7 +159,8 @@ def _inject_junk(bus: can.BusABC, controller: subprocess.Popen) -> None:
     kinds = ["unknown", "short", "bad_crc", "replay", "range", "sensor_crc", "sensor_short"]
     k = 0
     next_junk = time.monotonic()
-    while controller.poll() is None:
+    while not done():
+        host.poll(0.0)  # the status frames the host's own bus received meanwhile
         frame = bus.recv(timeout=0.001)
         if frame is not None and frame.arbitration_id == command.frame_id and not frame.is_extended_id:
             last_genuine = frame

@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 from canwire.systemd import SystemdNotifier
-from daemons import EMULATOR_READY, ROOT, RIGS, UdpBus, env, read_json, start_emulator, stop, wait_for_line
+from daemons import EMULATOR_READY, ROOT, RIGS, UdpBus, env, read_json, stop, wait_for_line
+from launcher.host import Host
 
 UNITS = ROOT / "systemd"
 
@@ -118,23 +119,61 @@ def unit_command(unit: str, rig: str, state_dir: Path, bus: UdpBus) -> list[str]
     return text.split()
 
 
+JOBS = {  # two jobs in a row per rig, as a host would request them
+    "fine_stage": (("step", {"L_fx": 0.051, "duration": 0.4}), ("move", {"target": 0.0, "duration": 0.4})),
+    "xy_table": (("circle", {"feedrate": 1.94, "alpha": 0.5, "cross_coupling": 1.0}), ("move", {"x": 0.0, "y": 0.0})),
+}
+
+
 @pytest.mark.processes
-@pytest.mark.parametrize(("rig", "controller"), [("fine_stage", "canrig controller"), ("xy_table", "canrig controller")])
-def test_the_controller_unit_runs_each_rigs_controller(tmp_path, rig, controller):
+@pytest.mark.parametrize("rig", ["fine_stage", "xy_table"])
+def test_both_units_run_two_jobs_requested_over_the_bus_and_stop_on_sigterm(tmp_path, notify_socket, rig):
+    """Both units' ExecStart (on udp_multicast, lockstep): the controller says READY once it holds
+    the rig, feeds the watchdog while it waits for requests (no SYNC in lockstep), runs two jobs
+    requested with cantools-encoded frames (what cansend would send), and SIGTERM stops both with 0."""
+    path, sock = notify_socket
     bus = UdpBus.fresh()
-    emulator = start_emulator(bus, tmp_path, rig)
+    state_dir = tmp_path / "state"
+    environment = {**env(), "NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "400000"}
+    emulator = subprocess.Popen(unit_command("canrig-emulator@.service", rig, state_dir, bus),
+                                stderr=open(tmp_path / "emulator.log", "w"), env=env(), cwd=ROOT)
+    controller = None
+    host_bus = bus.open()
     try:
         wait_for_line(tmp_path / "emulator.log", EMULATOR_READY, 120.0, emulator)
-        done = subprocess.run(unit_command("canrig-controller@.service", rig, tmp_path, bus), capture_output=True,
-                              text=True, env=env(), cwd=ROOT, timeout=300)
+        controller = subprocess.Popen(unit_command("canrig-controller@.service", rig, state_dir, bus),
+                                      stderr=open(tmp_path / "controller.log", "w"), env=environment, cwd=ROOT)
+        assert "READY=1" in messages(sock, "READY=1")[-1]
+        host = Host(RIGS / rig / "controller.toml", host_bus, log=lambda line: None)
+        assert host.wait_ready().state == "idle"
+        assert "WATCHDOG=1" in messages(sock, "WATCHDOG=1")[-1]  # fed while idle without SYNC
+        statuses = []
+        for job, parameters in JOBS[rig]:
+            counter = (host.last.request_counter + 1) % host.modulus
+            host_bus.send(host.encode(job, counter, **parameters))
+            statuses.append(host.wait(lambda s, c=counter: s.job_counter == c and s.state in ("done", "fault"), 300.0, job))
+        assert "WATCHDOG=1" in messages(sock, "WATCHDOG=1")[-1]  # and still fed after them
+        controller.send_signal(signal.SIGTERM)
+        assert "STOPPING=1" in messages(sock, "STOPPING=1")[-1]
+        assert controller.wait(timeout=30) == 0
     finally:
-        stop(emulator)
-    assert done.returncode == 0, done.stderr
-    assert controller in done.stderr  # its log lines name the program
-    results = read_json(tmp_path / rig / "controller.json")
-    assert results["outcome"] == "completed" and "metrics" in results
-    for name in ("plot.png", "trace.csv"):
-        assert (tmp_path / rig / name).stat().st_size > 10_000, name
+        host_bus.shutdown()
+        if controller is not None:
+            stop(controller)
+        assert stop(emulator) == 0
+    assert [s.state for s in statuses] == ["done", "done"] and [s.error for s in statuses] == ["none", "none"]
+    assert statuses[1].job_counter == statuses[0].job_counter + 1
+    for status, (job, _) in zip(statuses, JOBS[rig]):
+        folder = state_dir / rig / f"{status.job_counter:03d}_{job}"
+        results = read_json(folder / "results.json")
+        assert results["passed"] and results["job"] == job and results["outcome"] == "completed", results["verdict"]
+        assert (folder / "trace.csv").stat().st_size > 10_000
+    first = read_json(state_dir / rig / f"{statuses[0].job_counter:03d}_{JOBS[rig][0][0]}" / "results.json")
+    assert (state_dir / rig / f"{statuses[0].job_counter:03d}_{JOBS[rig][0][0]}" / "plot.png").stat().st_size > 10_000
+    assert "metrics" in first
+    daemon = read_json(state_dir / rig / "daemon.json")
+    assert [j["job"] for j in daemon["jobs"]] == [job for job, _ in JOBS[rig]]
+    assert "canrig controller" in (tmp_path / "controller.log").read_text()
 
 
 def test_vcan_netdev_files_name_vcan0():

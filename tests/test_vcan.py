@@ -33,10 +33,12 @@ from daemons import (
     EMULATOR_READY,
     ROOT,
     RIGS,
+    DaemonPair,
     Run,
     SocketCanBus,
-    controller_command,
     cycles_missed_in,
+    job_arguments,
+    start_controller,
     env,
     read_json,
     read_trace,
@@ -48,6 +50,7 @@ from daemons import (
     stop,
     wait_for_line,
 )
+from launcher.host import Host
 
 CHANNEL = "vcan0"
 CAN_UTILS = ("candump", "cansend", "canplayer")
@@ -238,11 +241,13 @@ def _signal_values(text: str) -> dict[str, float]:
 
 def test_capture_frame_counts_match_what_both_daemons_report(lockstep, db):
     captured = _names(lockstep.capture, db)
-    controller, emulator = lockstep.run.controller["frames"], lockstep.run.emulator["frames"]
-    # Every frame either daemon says it sent is on the bus, and nothing else is.
-    assert captured == Counter(controller["tx"]) + Counter(emulator["tx"])
-    # Everything the controller sent reached the emulator, valid.
-    assert {name: captured[name] for name in controller["tx"]} == emulator["rx"]
+    # The controller daemon's own counts (its whole life: connect, enable, the job, the disable).
+    controller, emulator = lockstep.run.daemon["frames"], lockstep.run.emulator["frames"]
+    # Every frame either daemon says it sent is on the bus, and the host's one request, and nothing else.
+    assert captured == Counter(controller["tx"]) + Counter(emulator["tx"]) + Counter({"CTRL_JobRequest": 1})
+    # Everything the controller sent reached the emulator, valid (its status and heartbeat the
+    # emulator knows and ignores).
+    assert {name: captured[name] for name in controller["tx"] if name in emulator["rx"]} == emulator["rx"]
     # And everything the emulator sent reached the controller, but the boot-up heartbeats it
     # sent before the controller was started (one per node).
     # The heartbeats may also miss the one the last SYNC brought, after the controller's last read.
@@ -262,10 +267,10 @@ def test_capture_frame_counts_match_what_both_daemons_report(lockstep, db):
 def test_replaying_the_captured_commands_into_a_fresh_emulator_reproduces_its_feedback(lockstep, db, tmp_path):
     """canplayer replays what the controller sent (SYNC, commands); the fresh emulator answers
     as the recorded one did, to the count (the sensors' resolution) and the statusword."""
-    controller_ids = {db.get_message_by_name(n).frame_id for n in lockstep.run.controller["frames"]["tx"]}
+    controller_ids = {db.get_message_by_name(n).frame_id for n in lockstep.run.daemon["frames"]["tx"]}
     replay = tmp_path / "replay.log"
     replay.write_text("".join(f.line + "\n" for f in lockstep.capture if f.can_id in controller_ids))
-    n_sync = lockstep.run.controller["frames"]["tx"]["SYNC"]
+    n_sync = lockstep.run.daemon["frames"]["tx"]["SYNC"]
     answer_id = db.get_message_by_name("TRUTH_ThetaY").frame_id  # the last frame of each answer
 
     with Candump(tmp_path / "capture.log") as dump:
@@ -313,28 +318,28 @@ def test_bad_frames_from_cansend_are_counted_and_change_nothing(lockstep, db, tm
     alive counter. Each is counted by its receiver, exactly, and the trace is bit-identical."""
     listener = can.Bus(interface="socketcan", channel=CHANNEL,
                        can_filters=[{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in (0x080, 0x201, 0x181)])
-    emulator = start_emulator(BUS, tmp_path)
-    trace = tmp_path / "trace.csv"
+    job_args, parameters, _files, _json = job_arguments(LOCKSTEP)
     try:
-        wait_for_line(tmp_path / "emulator.log", EMULATOR_READY, HANG_S, emulator)
-        controller = subprocess.Popen(controller_command(BUS, tmp_path, "fine_stage", *LOCKSTEP, "--trace", str(trace)),
-                                      stderr=open(tmp_path / "controller.log", "w"), env=env(), cwd=ROOT)
-        try:
+        with DaemonPair(tmp_path, bus=BUS) as pair:
+            pair.host.wait_ready(HANG_S)
+            counter = pair.host.send("step", **parameters)
             sent = _inject_bad_frames(listener, db, rounds=2)
-            assert controller.poll() is None, "the run ended before all bad frames were sent: nothing proven"
-            assert controller.wait(timeout=HANG_S) == 0, (tmp_path / "controller.log").read_text()
-        finally:
-            stop(controller)
+            status = pair.host.last
+            assert status is None or status.job_counter != counter or status.state == "running", \
+                "the job ended before all bad frames were sent: nothing proven"
+            status = pair.host.wait(lambda s: s.job_counter == counter and s.state in ("done", "fault"), HANG_S, "the job's end")
+            assert status.state == "done", (tmp_path / "controller.log").read_text()
     finally:
         listener.shutdown()
-        stop(emulator)
-    assert trace.read_bytes() == lockstep.trace_path.read_bytes()
+    folder = pair.folder(counter, "step")
+    assert (folder / "trace.csv").read_bytes() == lockstep.trace_path.read_bytes()
     assert read_json(tmp_path / "emulator.json")["frames"]["errors"] == {
         "unknown_id": sent["unknown_id"], "bad_crc": sent["command_bad_crc"],
         "wrong_length": sent["command_wrong_length"], "stale_counter": sent["command_stale_counter"]}
-    assert read_json(tmp_path / "controller.json")["frames"]["errors"] == {
+    assert read_json(folder / "results.json")["frames"]["errors"] == {  # the job's own frames
         "unknown_id": sent["unknown_id"], "bad_crc": sent["feedback_bad_crc"],
         "wrong_length": sent["feedback_wrong_length"], "stale_counter": sent["feedback_stale_counter"]}
+    assert job_args == []
 
 
 def _inject_bad_frames(listener: can.BusABC, db, rounds: int) -> Counter:
@@ -397,7 +402,7 @@ def realtime(tmp_path_factory) -> CapturedRun:
                               rig=REALTIME_RIG, emulator_args=("--pacing", "realtime"))
     held, how = realtime_held(captured.run, MAX_INCOMPLETE_FRACTION)
     if not held:
-        timing = captured.run.controller["cycle_time"]
+        timing = captured.run.controller.get("cycle_time", {"cycles": 0})  # none if the job failed
         lateness = timing.get("sync_lateness_s") or {"p50": float("nan")}  # none if no closed-loop cycle ran
         pytest.skip(f"this machine does not hold {1 / _realtime_period_s():.0f} Hz realtime on {CHANNEL}: {how}; "
                     f"SYNC lateness p50 {1e3 * lateness['p50']:.1f} ms, "
@@ -428,10 +433,11 @@ def test_realtime_on_vcan_agrees_with_lockstep_at_the_delay_it_showed(realtime, 
 
 
 def test_realtime_capture_shows_the_sync_period_and_counts_the_controller_reports(realtime, db):
-    controller = realtime.run.controller
+    controller, daemon = realtime.run.controller, realtime.run.daemon
     syncs = [f.t for f in realtime.capture if f.can_id == db.get_message_by_name("SYNC").frame_id]
-    assert len(syncs) == controller["frames"]["tx"]["SYNC"] == realtime.run.emulator["sync_count"]
-    assert _names(realtime.capture, db) == Counter(controller["frames"]["tx"]) + Counter(realtime.run.emulator["frames"]["tx"])
+    assert len(syncs) == daemon["frames"]["tx"]["SYNC"] == realtime.run.emulator["sync_count"]
+    assert _names(realtime.capture, db) == (Counter(daemon["frames"]["tx"]) + Counter(realtime.run.emulator["frames"]["tx"])
+                                            + Counter({"CTRL_JobRequest": 1}))
     # Consecutive SYNCs are a period apart, give or take the lateness the controller measured.
     intervals = sorted(b - a for a, b in zip(syncs, syncs[1:]))
     median = intervals[len(intervals) // 2]
@@ -443,36 +449,47 @@ def test_realtime_capture_shows_the_sync_period_and_counts_the_controller_report
 
 
 def _start_pair(tmp: Path, emulator_pacing: str) -> tuple[subprocess.Popen, subprocess.Popen]:
-    """Both daemons on the 50 Hz rig, the controller in lockstep and with no end, returned once
-    the drives are enabled. The controller in lockstep sends each SYNC as soon as the last one is
-    answered, so its commands come as often as a slow machine allows: a controller that cannot
-    hold its period must not be what trips a watchdog here."""
+    """Both daemons on the 50 Hz rig, the controller in lockstep running a long step job (the
+    longest the request carries), returned once the job runs. In lockstep the controller sends
+    SYNC only during a job, each as soon as the last one is answered, so its commands come as
+    often as a slow machine allows: a controller that cannot hold its period must not be what
+    trips a watchdog here."""
     emulator = start_emulator(BUS, tmp, REALTIME_RIG, "--pacing", emulator_pacing)
     wait_for_line(tmp / "emulator.log", EMULATOR_READY, HANG_S, emulator)
-    controller = subprocess.Popen(controller_command(BUS, tmp, REALTIME_RIG, "--duration", "3600"),
-                                  stderr=open(tmp / "controller.log", "w"), env=env(), cwd=ROOT)
-    wait_for_line(tmp / "controller.log", "all drives operation enabled", HANG_S, controller)
+    controller = start_controller(BUS, tmp, REALTIME_RIG)
+    listener = BUS.open()
+    try:
+        host = Host(RIGS / REALTIME_RIG / "controller.toml", listener, log=lambda line: None)
+        host.wait_ready(HANG_S)
+        counter = host.send("step", L_fx=0.0, duration=25.0)
+        host.wait(lambda s: s.job_counter == counter and s.state == "running", HANG_S, "the long step")
+    finally:
+        listener.shutdown()
     return emulator, controller
 
 
 def test_killed_emulator_is_detected_within_the_stale_feedback_hold(db, tmp_path):
-    """Lockstep: each unanswered SYNC waits the feedback timeout, then counts one stale cycle."""
+    """Lockstep: each unanswered SYNC waits the feedback timeout, then counts one stale cycle;
+    the job ends in feedback_lost, voltage is removed, and the controller stays up, reconnecting."""
     stale_hold = _rig_toml(REALTIME_RIG, "controller")["timing"]["stale_feedback_cycles"]
     with Candump(tmp_path / "capture.log") as dump:
         emulator, controller = _start_pair(tmp_path, "lockstep")
         try:
             emulator.kill()
-            assert controller.wait(timeout=HANG_S) == 1
+            wait_for_line(tmp_path / "controller.log", "waiting for nodes", HANG_S, controller)
+            assert controller.poll() is None  # a daemon: it does not exit on a lost emulator
         finally:
-            stop(controller)
+            assert stop(controller) == 0
             stop(emulator)
-    last_line = (tmp_path / "controller.log").read_text().strip().splitlines()[-1]
-    assert "feedback_lost" in last_line and "x_m" in last_line
-    assert read_json(tmp_path / "controller.json")["outcome"] == "feedback_lost"
+    log = (tmp_path / "controller.log").read_text()
+    assert "ended in feedback_lost: no valid feedback from" in log and "x_m" in log
+    (job,) = read_json(tmp_path / "jobs" / "daemon.json")["jobs"]
+    assert job["outcome"] == "feedback_lost"
     # On the bus: the SYNCs the controller sent after the emulator's last frame, until it
     # removed voltage (controlword 0x00, "disable voltage") from the drives it could not see.
     frames = dump.frames()
-    emulator_ids = {db.get_message_by_name(n).frame_id for n in read_json(tmp_path / "controller.json")["frames"]["rx"]}
+    emulator_ids = {db.get_message_by_name(n).frame_id
+                    for n in read_json(tmp_path / "jobs" / "daemon.json")["frames"]["rx"] if not n.startswith("CTRL_")}
     last_emulator_frame = max(i for i, f in enumerate(frames) if f.can_id in emulator_ids)
     command = db.get_message_by_name("VCM1_Command")
     disabled_at = next(i for i, f in enumerate(frames) if i > last_emulator_frame and f.can_id == command.frame_id
@@ -487,7 +504,7 @@ def test_killed_controller_makes_every_drive_fault_on_its_watchdog(db, tmp_path)
     with Candump(tmp_path / "capture.log") as dump:
         emulator, controller = _start_pair(tmp_path, "realtime")  # the drives' watchdog runs on the wall clock
         try:
-            controller.kill()
+            controller.kill()  # mid-job: its commands stop
             emcy_ids = {db.get_message_by_name(d["emcy"]).frame_id for d in drives.values()}
             _wait_for(lambda: emcy_ids <= {f.can_id for f in dump.frames()}, "the drives' EMCY frames")
         finally:
@@ -520,7 +537,7 @@ def test_the_readme_commands_for_vcan_work_as_written(tmp_path):
     are what got us here, so they are left out."""
     block = _readme_block("## Running on real SocketCAN (vcan)")
     script = "\n".join(line for line in block.splitlines() if not line.startswith("sudo "))
-    results = ROOT / "results" / "vcan_step.json"
+    results = ROOT / "results" / "vcan" / "001_step" / "results.json"  # job 1, a step, requested with cansend
     results.unlink(missing_ok=True)
     with open(tmp_path / "stdout", "w") as out, open(tmp_path / "stderr", "w") as err:
         shell = subprocess.Popen(["bash", "-c", script], stdout=out, stderr=err, cwd=ROOT, env=env(),
@@ -529,10 +546,11 @@ def test_the_readme_commands_for_vcan_work_as_written(tmp_path):
             assert shell.wait(timeout=HANG_S) == 0, (tmp_path / "stderr").read_text()
         finally:
             _kill_session(shell)
-    assert read_json(results)["outcome"] == "completed"
-    assert (ROOT / "results" / "vcan_step.png").stat().st_size > 10_000
+    assert read_json(results)["outcome"] == "completed" and read_json(results)["L_fx"] == pytest.approx(0.051)
+    assert (results.parent / "plot.png").stat().st_size > 10_000
     decoded = (tmp_path / "stdout").read_text()
-    for name in ("SYNC(", "VCM1_Command(", "XSENS_Position(", "THY_Feedback(", "TRUTH_Xm("):
+    for name in ("SYNC(", "VCM1_Command(", "XSENS_Position(", "THY_Feedback(", "TRUTH_Xm(", "CTRL_JobRequest(",
+                 "CTRL_JobStatus("):
         assert name in decoded, name
 
 
