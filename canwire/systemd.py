@@ -47,9 +47,11 @@ class SystemdNotifier:
             return
         with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as sock:
             try:
-                sock.sendto("\n".join(fields).encode(), self._address)
+                # Never block the control loop: a receiver whose queue is full (a busy systemd, a
+                # test not reading yet) loses this one notification, not a cycle.
+                sock.sendto("\n".join(fields).encode(), socket.MSG_DONTWAIT, self._address)
             except OSError:
-                pass  # systemd went away; the daemon carries on
+                pass  # systemd went away (or is full); the daemon carries on
 
 
 def _socket_address(value: str) -> str | None:
