@@ -49,7 +49,14 @@ def _cycle_time(config: BusMap, pacing: Pacing, run: RunResult) -> dict:
 def _bus_load(config: BusMap, run: RunResult, bus: ControllerBus) -> dict:
     """Load on a classic CAN bus of the frames this controller sent and received validly."""
     stats = bus.codec.stats
-    counts = {**stats.rx, **stats.tx}
+    # The daemon's status and heartbeat (and a host's requests) go by the wall clock, not per
+    # cycle: in lockstep, which runs slower than real time, they would be over-counted. At their
+    # 10 Hz each they add about 0.2 % of a 1 Mbit/s bus in real time.
+    supervisory = set()
+    if config.supervision is not None:
+        s = config.supervision
+        supervisory = {s.request_message, s.status_message, s.heartbeat_message}
+    counts = {name: n for name, n in {**stats.rx, **stats.tx}.items() if name not in supervisory}
     shape = {name: (config.db.get_message_by_name(name).length, config.db.get_message_by_name(name).is_extended_frame) for name in counts}
     bus_time_s = run.total_cycles * config.timing.period_s
     evaluation = {ref.message for ref in config.evaluation.values()}
@@ -61,7 +68,8 @@ def _bus_load(config: BusMap, run: RunResult, bus: ControllerBus) -> dict:
         "bus_time_s": bus_time_s,
         "percent": bus_load(counts, shape, bus_time_s, config.bitrate),
         "percent_without_evaluation_frames": bus_load(control_only, shape, bus_time_s, config.bitrate),
-        "method": "worst-case bit stuffing, as can-utils canbusload (canframelen.c CFL_WORSTCASE)",
+        "method": "worst-case bit stuffing, as can-utils canbusload (canframelen.c CFL_WORSTCASE); "
+                  "the control cycle's frames (not the supervisory status, heartbeat and requests)",
     }
 
 
