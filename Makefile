@@ -1,5 +1,5 @@
 # Two commands do all the set-up on a fresh machine:
-#   make run    - install into .venv, then run the fine-stage step scenario as two processes
+#   make run    - install into .venv, then the fine-stage step: both daemons, the step job requested over the bus
 #   make test   - install into .venv with the test extras, then run the whole test suite
 #   make identify - identify G through the bus for Fig. 13's L_fx, Bode plots and the model check in results/identify
 #   make contour  - the XY table's four control configurations on the circle, table and plots in results/contour

@@ -63,7 +63,7 @@ FAULT_OF = {
 def build_parser() -> tuple[argparse.ArgumentParser, dict[str, tuple[str, ...]]]:
     parser = argparse.ArgumentParser(
         prog=PROGRAM, description=__doc__.splitlines()[0],
-        epilog="Jobs per rig: `canrig rigs --jobs`. Exit status: 0 stopped by SIGTERM/SIGINT (drives disabled), "
+        epilog="Jobs per rig: `canrig rigs`. Exit status: 0 stopped by SIGTERM/SIGINT (drives disabled), "
                "2 a bad config, 3 no bus.")
     parser.add_argument("--config", required=True, help="controller config (TOML) of any rig, e.g. rigs/xy_table/controller.toml")
     parser.add_argument("--results-dir", help="one sub-folder per job here (default: the config's [supervision] results_dir)")

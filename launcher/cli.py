@@ -29,13 +29,13 @@ COMMANDS: dict[str, Command] = {
     "identify": Command("controller.identify_cli", "the controller side of a frequency-response identification through the bus (any rig)"),
     "run": Command("launcher.cli", "start an emulator and a controller as two processes and run a job (canrig run --help)"),
     "benchmark": Command("benchmarks.loop_benchmark", "the realtime loop benchmark, with its baselines measured in the same run"),
-    "rigs": Command("launcher.cli", "list the rigs both sides know and their config folders"),
+    "rigs": Command("launcher.cli", "list the rigs both sides know, their config folders and the jobs their controller daemon offers"),
 }
 
 JOBS: dict[str, Command] = {
-    "step": Command("launcher.step", "fine stage: the 100 um step at each virtual actuation point L_fx, metrics and plots"),
-    "contour": Command("launcher.contour", "XY table: the circle with each controller configuration, the performance table"),
-    "identify": Command("launcher.identify", "any rig: identify the frequency response through the bus and check it against the model"),
+    "step": Command("launcher.step", "fine stage: the 100 um step at each virtual actuation point L_fx (a fresh daemon pair each), metrics and plots"),
+    "contour": Command("launcher.contour", "XY table: the circle with each controller configuration (a fresh daemon pair each), the performance table"),
+    "identify": Command("launcher.identify", "any rig: identify the frequency response through the bus, passed or failed against the model"),
     "friction-id": Command("launcher.friction_id", "XY table: stiction and Coulomb friction per axis and direction"),
 }
 
@@ -61,7 +61,8 @@ def dispatch(entries: dict[str, Command], argv: list[str], prefix: str, title: s
 
 
 def run_job(argv: list[str]) -> int:
-    return dispatch(JOBS, argv, f"{PROGRAM} run", "Jobs (each starts its own emulator and controller):")
+    return dispatch(JOBS, argv, f"{PROGRAM} run", "Jobs (each starts an emulator and a controller daemon, requests the "
+                                                   "job over the bus, waits for its status, ends with a one-line verdict):")
 
 
 def list_rigs(_argv: list[str]) -> int:
@@ -72,6 +73,10 @@ def list_rigs(_argv: list[str]) -> int:
         title = CONTROLLER_RIGS[name].title if name in CONTROLLER_RIGS else name
         sides = [side for side, rigs in (("emulator", EMULATOR_RIGS), ("controller", CONTROLLER_RIGS)) if name in rigs]
         print(f"{name:<12} {title}; {' and '.join(sides)}; configs in rigs/{name}/")
+        if name in CONTROLLER_RIGS:
+            for job in CONTROLLER_RIGS[name].jobs:
+                keys = ", ".join(p.key + (f" [{p.unit}]" if p.unit else "") for p in job.parameters) or "no parameters"
+                print(f"  job {job.name:<12} {job.summary} ({keys})")
     return 0
 
 
