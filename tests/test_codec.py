@@ -98,7 +98,12 @@ LAYOUT = {
     "THSENS_Heartbeat": (0x705, 3, _HB, 1, 2),
     "TRUTH_Xm": (0x3F0, 6, _VAL32("XmTrue", 1e-10), 4, 5),
     "TRUTH_ThetaY": (0x3F1, 6, _VAL32("ThetaYTrue", 1e-10), 4, 5),
+    "CTRL_JobStatus": (0x190, 8, {"State": (0, 8, False, 1), "Job": (8, 8, False, 1), "JobCounter": (16, 8, False, 1),
+                                  "RequestCounter": (24, 8, False, 1), "ErrorCode": (32, 8, False, 1),
+                                  "Progress": (40, 8, False, 1), COUNTER: (48, 8, False, 1), CRC: (56, 8, False, 1)}, 6, 7),
+    "CTRL_Heartbeat": (0x710, 3, _HB, 1, 2),
 }
+MULTIPLEXED = {"CTRL_JobRequest"}  # by job code: its own table below
 
 # (message, signals in SI units, expected bytes of the first frame (counter 0) with the CRC byte
 # still zero; the CRC is filled in by definition in the test). Worked out by hand, LSB first.
@@ -122,7 +127,47 @@ ROUND_TRIP = [
     ("THSENS_Heartbeat", {"NmtState": 5}, "050000"),
     ("TRUTH_Xm", {"XmTrue": -0.123456789}, "2efd69b60000"),  # -1234567890
     ("TRUTH_ThetaY", {"ThetaYTrue": 2.5e-6}, "a86100000000"),  # 25000
+    # running (3), job step (1), its counter 7, request 8 answered busy (3), 42 %
+    ("CTRL_JobStatus", {"State": 3, "Job": 1, "JobCounter": 7, "RequestCounter": 8, "ErrorCode": 3, "Progress": 42},
+     "03010708032a0000"),
+    ("CTRL_Heartbeat", {"NmtState": 5}, "050000"),
 ]
+
+# The job request, multiplexed by its job code (byte 0): per job its parameters in bytes 1-5,
+# the alive counter (the request counter) in byte 6, the CRC in byte 7. Read by hand, LSB first.
+REQUESTS = [
+    # step: amplitude 100 um = 1000 (0x03e8, 16 bit at bit 8), L_fx 0.051 m = 510 (0x1fe, 12 bit
+    # at 24), decoupling 2 (4 bit at 36: byte 4's high nibble), duration 0.4 s = 4 (byte 5)
+    ({"JobCode": 1, "StepAmplitude": 100e-6, "StepLfx": 0.051, "StepDecoupling": 2, "StepDuration": 0.4}, "01e803fe21040000"),
+    # move: target -1 um = -1000 (24 bit two's complement 0xfffc18 at bit 8), duration 0.5 s = 5 (byte 5)
+    ({"JobCode": 2, "MoveTarget": -1e-6, "MoveDuration": 0.5}, "0218fcff00050000"),
+    # identify: L_fx -0.021 m = -210 (12 bit: 0xf2e), points 1 (bit 20), loop 2 (bit 24)
+    ({"JobCode": 3, "IdentifyLfx": -0.021, "IdentifyPoints": 1, "IdentifyLoop": 2}, "032e1f0200000000"),
+    ({"JobCode": 15}, "0f00000000000000"),  # reset: no parameters
+]
+
+
+@pytest.mark.parametrize("signals, hex_payload", REQUESTS, ids=[str(r[0]["JobCode"]) for r in REQUESTS])
+def test_the_multiplexed_job_request_round_trips_with_its_counter_and_crc(db, signals: dict, hex_payload: str) -> None:
+    name = "CTRL_JobRequest"
+    tx = BusCodec(db, rx=[], tx=[name], counter_signal=COUNTER, crc_signal=CRC)
+    rx = BusCodec(db, rx=[name], tx=[], counter_signal=COUNTER, crc_signal=CRC)
+    for k in range(3):
+        frame = tx.encode(name, signals)
+        expected = bytearray.fromhex(hex_payload)
+        expected[6] = k
+        assert bytes(frame.data).hex() == with_crc(bytes(expected), 7).hex(), k
+        assert (frame.arbitration_id, frame.dlc) == (0x210, 8)
+        result = rx.decode(frame)
+        assert isinstance(result, Rx) and result.signals.keys() == {**signals, COUNTER: 0, CRC: 0}.keys(), result
+        for key, value in signals.items():
+            assert result.signals[key] == pytest.approx(value), key
+
+
+def test_a_request_with_a_job_code_without_a_layout_is_undecodable(db) -> None:
+    rx = BusCodec(db, rx=["CTRL_JobRequest"], tx=[], counter_signal=COUNTER, crc_signal=CRC)
+    frame = can.Message(arbitration_id=0x210, is_extended_id=False, data=with_crc(bytes.fromhex("0900000000000000"), 7))
+    assert rx.decode(frame) is RxError.UNDECODABLE  # the daemon answers it with unknown_job
 
 
 def expected_frame(name: str, signals: Mapping[str, float], counter: int) -> bytes:
@@ -139,7 +184,7 @@ def expected_frame(name: str, signals: Mapping[str, float], counter: int) -> byt
 
 
 def test_tables_cover_every_message_of_the_dbc(db) -> None:
-    names = {m.name for m in db.messages}
+    names = {m.name for m in db.messages} - MULTIPLEXED
     assert set(LAYOUT) == names
     assert [row[0] for row in ROUND_TRIP] == list(LAYOUT)
     for name, (frame_id, length, layout, _, _) in LAYOUT.items():
