@@ -313,7 +313,7 @@ class Daemon:
         self.stop.notifier.stopping()
         log.info("stopping: disabling the drives")
         connected = self.state not in (State.CONNECTING,)
-        self.loop.shut_down(Outcome.STOPPED if connected else Outcome.FEEDBACK_LOST)
+        self.loop.shut_down(Outcome.STOPPED if connected else Outcome.FEEDBACK_LOST, give_up_when_silent=True)
         self._merge_frames()
         self.bus.send_message(self.sup.heartbeat_message, {self.config.nmt_state_signal: 4})  # NMT stopped
         write_json(self.results_dir / "daemon.json", {

@@ -189,13 +189,15 @@ class ControlLoop:
                 return outcome
         return None, ""
 
-    def shut_down(self, outcome: Outcome) -> None:
+    def shut_down(self, outcome: Outcome, give_up_when_silent: bool = False) -> None:
         """The end of a run: walk the drives to disabled, or, with feedback lost (their states
-        unknown), remove voltage at once rather than step down."""
+        unknown), remove voltage at once rather than step down. `give_up_when_silent`: a cycle
+        without any drive's answer (the emulator stopped with us) removes voltage at once
+        instead of waiting out the whole enable timeout (a daemon stopping)."""
         if outcome is Outcome.FEEDBACK_LOST:
             self._disable(self.config.timing.stale_feedback_cycles, wait_s=self.period, blind=True)
         elif outcome is not Outcome.NO_ANSWER:
-            self._disable(self.config.timing.enable_timeout_cycles)
+            self._disable(self.config.timing.enable_timeout_cycles, give_up_when_silent=give_up_when_silent)
 
     def connect(self, report: Callable[[list[str], list[str]], None] | None = None) -> tuple[Outcome | None, str]:
         """SYNC until every node answers. `report(answering, missing)` is called about once a
@@ -264,13 +266,18 @@ class ControlLoop:
             return Outcome.DRIVE_FAULT, f"drive left operation enabled: {', '.join(f'{r}={self._statuses[r].value}' for r in dropped)}"
         return None
 
-    def _disable(self, max_cycles: int, wait_s: float | None = None, blind: bool = False) -> None:
+    def _disable(self, max_cycles: int, wait_s: float | None = None, blind: bool = False,
+                 give_up_when_silent: bool = False) -> None:
         """Zero setpoints and walk the drives to disabled; bounded, as the drives may be gone."""
         commands = self._disable_voltage_commands if blind else self._disable_commands
         for _ in range(max_cycles):
-            self._cycle(commands, wait_s)
+            feedback = self._cycle(commands, wait_s)
             if all(is_disabled(s) for s in self._statuses.values()):
                 log.info("all drives disabled")
+                return
+            if give_up_when_silent and not feedback.statuswords:
+                self._cycle(self._disable_voltage_commands, wait_s=self.period)
+                log.warning("no drive answers: voltage removed without confirmation")
                 return
         log.warning("drives did not confirm disable: %s", self._status_text())
 

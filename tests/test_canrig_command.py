@@ -48,6 +48,8 @@ def test_an_unknown_command_or_job_is_one_line_and_status_2():
 def test_rigs_lists_the_rigs_of_both_sides():
     done = canrig("rigs")
     assert done.returncode == 0, done.stderr
-    lines = done.stdout.splitlines()
+    lines = [line for line in done.stdout.splitlines() if not line.startswith(" ")]
     assert [line.split()[0] for line in lines] == ["fine_stage", "xy_table"]
     assert all("emulator and controller" in line for line in lines)
+    jobs = [line.split()[1] for line in done.stdout.splitlines() if line.startswith("  job ")]
+    assert jobs == ["step", "move", "identify", "reset", "circle", "move", "friction_id", "identify", "reset"]
