@@ -8,6 +8,7 @@ from typing import Callable
 
 import can
 
+from canwire.bus import burst
 from canwire.codec import BusCodec, Rx, RxError
 from controller.config import BusMap
 
@@ -25,12 +26,17 @@ class CycleFeedback:
     sensors: dict[str, float] = field(default_factory=dict)
     evaluation: dict[str, float] = field(default_factory=dict)
     emergencies: list[tuple[str, int, int]] = field(default_factory=list)  # (role, code, register)
+    first_at: float | None = None  # clock when the cycle's first frame arrived
+    complete_at: float | None = None  # clock when every drive and sensor had answered
 
 
 class ControllerBus:
-    def __init__(self, config: BusMap, bus: can.BusABC):
+    def __init__(self, config: BusMap, bus: can.BusABC, busy_poll: bool = False):
         self.config = config
         self.bus = bus
+        # Poll without blocking while a cycle's answers are awaited: an idle vCPU halts, and
+        # waking it costs tens of microseconds on the critical path; the price is that CPU time.
+        self.busy_poll = busy_poll
         self.codec = BusCodec(
             config.db, config.rx_messages(), config.tx_messages(), config.counter_signal, config.crc_signal
         )
@@ -69,8 +75,13 @@ class ControllerBus:
             d = self.config.drives[role]
             signals = {d.controlword_signal: controlword, d.setpoint_signal: setpoint}
             frames.append(self.codec.encode(d.command_message, signals))
-        for frame in frames:
-            self._send(frame)
+        try:
+            with burst(self.bus):
+                for frame in frames:
+                    self._send(frame)
+        except can.CanError as exc:  # the batch as a whole
+            self.codec.stats.errors["tx_failed"] += len(frames)
+            log.warning("send of the commands failed: %s", exc)
 
     def send_message(self, name: str, signals: dict[str, float]) -> None:
         """Any other message this side sends (the daemon's status and heartbeat)."""
@@ -95,6 +106,8 @@ class ControllerBus:
         """Receive until every drive and sensor has answered, or the clock passes `deadline`."""
         feedback = CycleFeedback()
         self._receive_until(feedback, self.is_complete, deadline, clock)
+        if self.is_complete(feedback):
+            feedback.complete_at = clock()
         return feedback
 
     def collect_evaluation(self, feedback: CycleFeedback, deadline: float, clock: Callable[[], float]) -> None:
@@ -112,9 +125,11 @@ class ControllerBus:
             remaining = deadline - clock()
             if remaining <= 0:
                 return
-            frame = self.bus.recv(timeout=remaining)
+            frame = self.bus.recv(timeout=0.0 if self.busy_poll else remaining)
             if frame is not None:
                 self.receive(frame, feedback)
+                if feedback.first_at is None and (feedback.statuswords or feedback.sensors):
+                    feedback.first_at = clock()  # a drive's or sensor's answer, not any frame
 
     def _has_evaluation(self, feedback: CycleFeedback) -> bool:
         return len(feedback.evaluation) == len(self.config.evaluation)

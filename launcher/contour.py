@@ -13,11 +13,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from launcher.host import HostError, bus_arguments, run_one_job
+from canwire.bus import LEAN_INTERFACE
+from launcher.host import HostError, bus_arguments, env, run_one_job
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "xy_table"
 FEEDRATES_M_MIN = (0.88, 1.94)  # low and high, reconstructed (rigs/xy_table/controller.toml)
@@ -60,8 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-plots", action="store_true")
     parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep", help="default: %(default)s")
     parser.add_argument("--period", type=float, help="control period in s (both daemons)")
-    parser.add_argument("-i", "--interface", default="udp_multicast")
-    parser.add_argument("-c", "--channel", help="bus channel (default: a fresh multicast group and port per run)")
+    parser.add_argument("-i", "--interface", default=LEAN_INTERFACE, help="default: %(default)s")
+    parser.add_argument("-c", "--channel", help="bus channel (default: a fresh one per pair of daemons)")
     return parser
 
 
@@ -75,7 +77,7 @@ def run_configuration(args: argparse.Namespace, feedrate: float, configuration: 
                                        **configuration.parameters(feedrate))
     except HostError as exc:
         raise SystemExit(f"canrig run contour: {tag}: {exc}") from None
-    (out / f"run_{tag}.json").write_text(json.dumps(results, indent=2) + "\n")
+    run_file(out, feedrate, configuration).write_text(json.dumps(results, indent=2) + "\n")
     return results
 
 
@@ -107,24 +109,17 @@ def markdown(table: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_contour_errors(results: dict[str, dict], feedrate: float, path: Path) -> None:
-    import matplotlib  # only when a plot is asked for
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def run_file(out: Path, feedrate: float, configuration: Configuration) -> Path:
+    """Where one run's results (the circle job's results.json) are kept."""
+    return out / f"run_{feedrate:g}_{configuration.name}.json"
 
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    for name in ("servo", "fc0.5", "cc1", "cc1+fc0.5"):
-        r = results[name]
-        ax.plot(r["angle_deg"], [e * 1e6 for e in r["contour_error_m"]], label=name, linewidth=1)
-    for quadrant in (90, 180, 270):
-        ax.axvline(quadrant, color="grey", linewidth=0.5)
-    ax.set_xlabel("reference angle on the circle [deg]")
-    ax.set_ylabel("contour error [um]")
-    ax.set_title(f"XY table, circle r = {results['servo']['scenario']['radius_m'] * 1e3:g} mm at {feedrate:g} m/min")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+
+def plot_contour_errors(out: Path, feedrate: float, path: Path) -> None:
+    """Every configuration's contour error at one feedrate, drawn by the XY table's plot module
+    in a process of its own (this launcher imports neither side) from the runs' JSON."""
+    runs = [a for c in configurations()
+            for a in ("--run", f"{c.alpha:g}", f"{c.cross_coupling_factor or 0:g}", str(run_file(out, feedrate, c)))]
+    subprocess.run([sys.executable, "-m", "controller.rigs.xy_table.plot", "--out", str(path), *runs], check=True, env=env())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -142,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
             "performance": performance_table(results),
         }
         if not args.no_plots:
-            plot_contour_errors(results, feedrate, out / f"contour_error_{feedrate:g}.png")
+            plot_contour_errors(out, feedrate, out / f"contour_error_{feedrate:g}.png")
     (out / "contour_table.json").write_text(json.dumps(table, indent=2) + "\n")
     (out / "contour_table.md").write_text(markdown(table))
     print(markdown(table), end="")

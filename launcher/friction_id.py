@@ -9,6 +9,7 @@ import json
 import sys
 from pathlib import Path
 
+from canwire.bus import LEAN_INTERFACE
 from launcher.host import HostError, bus_arguments, run_one_job
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "xy_table"
@@ -17,12 +18,12 @@ JOB_TIMEOUT_S = 600.0
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="canrig run friction-id", description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="results/friction_id", help="directory for the results and logs (default: %(default)s)")
+    parser.add_argument("--out", default="results/friction_id", help="directory for the results, plot and logs (default: %(default)s)")
     parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep", help="default: %(default)s")
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
     parser.add_argument("--controller-config", default=str(RIG_DIR / "controller.toml"))
-    parser.add_argument("-i", "--interface", default="udp_multicast")
-    parser.add_argument("-c", "--channel", help="bus channel (default: a fresh multicast group and port)")
+    parser.add_argument("-i", "--interface", default=LEAN_INTERFACE, help="default: %(default)s")
+    parser.add_argument("-c", "--channel", help="bus channel (default: a fresh one per pair of daemons)")
     args = parser.parse_args(argv)
     out = Path(args.out)
     common = ["--pacing", args.pacing]
@@ -33,6 +34,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"canrig run friction-id: {exc}", file=sys.stderr)
         return 1
     (out / "friction_id.json").write_text(json.dumps(results, indent=2, sort_keys=True) + "\n")
+    plot = Path(results["folder"]) / "plot.png"
+    if plot.exists():
+        (out / "friction_id.png").write_bytes(plot.read_bytes())
     print(json.dumps(results, sort_keys=True))
     print(f"canrig run friction-id: {results['verdict']}", file=sys.stderr, flush=True)
     return 0

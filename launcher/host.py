@@ -21,7 +21,7 @@ from typing import Any, Callable
 import can
 import cantools
 
-from canwire.bus import fresh_udp_bus, open_bus, resolve_bus_config
+from canwire.bus import LEAN_INTERFACE, fresh_bus_arguments, open_bus, resolve_bus_config
 from canwire.config import load_toml
 from canwire.crc8 import crc8_sae_j1850
 
@@ -181,13 +181,10 @@ class Host:
 # ---- the two daemons as processes ---------------------------------------------------------
 
 
-def bus_arguments(interface: str, channel: str | None) -> list[str]:
-    """The bus flags of one pair of daemons: a fresh multicast group and port unless a channel is given."""
-    bus = ["--interface", interface] + (["--channel", channel] if channel else [])
-    if interface == "udp_multicast" and not channel:
-        group, port = fresh_udp_bus()
-        bus += ["--channel", group, "--port", str(port)]
-    return bus
+def bus_arguments(interface: str = LEAN_INTERFACE, channel: str | None = None) -> list[str]:
+    """The bus flags of one pair of daemons: a fresh channel (a multicast group and port for
+    udp_multicast) unless a channel is given."""
+    return ["--interface", interface, "--channel", channel] if channel else fresh_bus_arguments(interface)
 
 
 def open_host_bus(bus_args: list[str]) -> can.BusABC:

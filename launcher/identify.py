@@ -16,6 +16,7 @@ import shutil
 import sys
 from pathlib import Path
 
+from canwire.bus import LEAN_INTERFACE
 from launcher.host import HostError, bus_arguments, run_one_job
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "fine_stage"
@@ -33,8 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--config", default=str(RIG_DIR / "identify.toml"), help="identification config (default: %(default)s)")
     parser.add_argument("--check", action="store_true", help="exit 1 if the model comparison fails its tolerance")
     parser.add_argument("--json", action="store_true", help="print the job's report as one JSON object on stdout")
-    parser.add_argument("-i", "--interface", default="udp_multicast")
-    parser.add_argument("-c", "--channel", help="bus channel (default: a fresh multicast group and port)")
+    parser.add_argument("-i", "--interface", default=LEAN_INTERFACE, help="default: %(default)s")
+    parser.add_argument("-c", "--channel", help="bus channel (default: a fresh one per pair of daemons)")
     return parser
 
 

@@ -1,7 +1,7 @@
 """canrig run step: the fine-stage step at each virtual actuation point L_fx, as two processes.
 
 For each L_fx it starts an emulator and a controller daemon on a bus of their own (a fresh
-udp_multicast group and port unless told otherwise), requests the `step` job over the bus,
+lean-bus channel unless told otherwise), requests the `step` job over the bus,
 waits for its status, collects its results, stops both daemons with SIGTERM, and prints one
 JSON summary and a one-line verdict per L_fx. One pair per L_fx: the README's figures are each
 from a fresh plant. It imports neither side.
@@ -14,6 +14,7 @@ import json
 import sys
 from pathlib import Path
 
+from canwire.bus import LEAN_INTERFACE
 from launcher.host import HostError, bus_arguments, run_one_job
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "fine_stage"
@@ -33,8 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--command-delay", type=float, help="lockstep: emulator's command delay after SYNC, s")
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
     parser.add_argument("--controller-config", default=str(RIG_DIR / "controller.toml"))
-    parser.add_argument("-i", "--interface", default="udp_multicast")
-    parser.add_argument("-c", "--channel", help="bus channel (default: a fresh multicast group and port per run)")
+    parser.add_argument("-i", "--interface", default=LEAN_INTERFACE, help="default: %(default)s")
+    parser.add_argument("-c", "--channel", help="bus channel (default: a fresh one per pair of daemons)")
     return parser
 
 

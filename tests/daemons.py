@@ -20,7 +20,7 @@ from pathlib import Path
 import can
 import numpy as np
 
-from canwire.bus import fresh_udp_bus
+from canwire.bus import LEAN_INTERFACE, fresh_lean_channel, fresh_udp_bus
 from canwire.config import load_toml
 from launcher.host import Host, Status
 
@@ -28,6 +28,23 @@ ROOT = Path(__file__).resolve().parent.parent
 RIGS = ROOT / "rigs"
 STOP_TIMEOUT_S = 15.0
 EMULATOR_READY = "emulating"  # the emulator's log line once its bus is open
+
+
+@dataclass(frozen=True)
+class LeanChannel:
+    """A lean-bus channel of the test's own (canrig's default bus where there is no vcan0)."""
+
+    channel: str
+
+    @classmethod
+    def fresh(cls) -> "LeanChannel":
+        return cls(fresh_lean_channel())
+
+    def args(self) -> list[str]:
+        return ["--interface", LEAN_INTERFACE, "--channel", self.channel]
+
+    def open(self) -> can.BusABC:
+        return can.Bus(interface=LEAN_INTERFACE, channel=self.channel)
 
 
 @dataclass(frozen=True)
@@ -59,7 +76,7 @@ class SocketCanBus:
         return can.Bus(interface="socketcan", channel=self.channel)
 
 
-AnyBus = UdpBus | SocketCanBus
+AnyBus = LeanChannel | UdpBus | SocketCanBus
 
 
 def env() -> dict[str, str]:
@@ -99,7 +116,7 @@ class DaemonPair:
                  emulator_args: tuple[str, ...] = (), bus: AnyBus | None = None, config: Path | None = None):
         self.tmp, self.rig = tmp, rig
         self.controller_args, self.emulator_args = controller_args, emulator_args
-        self.bus = bus or UdpBus.fresh()
+        self.bus = bus or LeanChannel.fresh()
         self.config = config or controller_config(rig)
         self.controller_returncode: int | None = None
         self.emulator_returncode: int | None = None

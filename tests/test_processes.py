@@ -1,4 +1,4 @@
-"""Both daemons as separate OS processes on a udp_multicast bus of their own.
+"""Both daemons as separate OS processes on a bus of their own (a lean-bus channel; one test on udp_multicast).
 
 These are the integration tests: real processes, a real python-can bus crossing them,
 the README's entry points. Assertions are on results, never on wall-clock durations.
@@ -20,6 +20,7 @@ from canwire.crc8 import crc8_sae_j1850
 from daemons import (
     ROOT,
     DaemonPair,
+    LeanChannel,
     UdpBus,
     env,
     read_json,
@@ -77,6 +78,18 @@ def test_lockstep_runs_are_bit_identical(tmp_path):
     assert traces[0] == traces[1]
 
 
+def test_lockstep_run_is_bit_identical_over_udp_multicast(tmp_path):
+    """python-can's udp_multicast still carries both daemons through the same flags
+    (--channel GROUP --port P), and the transport changes nothing in the run."""
+    traces = []
+    for name, bus in (("lean", LeanChannel.fresh()), ("udp", UdpBus.fresh())):
+        run = run_pair(tmp_path / name, *SHORT, "--L-fx", "0.051", "--trace", str(tmp_path / f"{name}.csv"), bus=bus)
+        assert run.returncode == 0, run.stderr
+        assert run.controller["frames"]["errors_total"] == 0
+        traces.append((tmp_path / f"{name}.csv").read_bytes())
+    assert traces[0] == traces[1]
+
+
 def test_second_dbc_variant_needs_no_code_change(tmp_path):
     """Other IDs (extended), byte order (Motorola), factors and names: only the rig config differs."""
     main = run_pair(tmp_path / "main", "--L-fx", "0.033")
@@ -107,7 +120,7 @@ def test_precompensator_matches_thrust_distribution_at_the_same_virtual_point(tm
 
 
 def test_sigint_stops_the_emulator_cleanly(tmp_path):
-    emulator = start_emulator(UdpBus.fresh(), tmp_path)
+    emulator = start_emulator(LeanChannel.fresh(), tmp_path)
     wait_for_line(tmp_path / "emulator.log", "emulating")
     assert stop(emulator, signal.SIGINT) == 0
     assert read_json(tmp_path / "emulator.json")["sync_count"] == 0

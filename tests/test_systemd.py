@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from canwire.systemd import SystemdNotifier
-from daemons import EMULATOR_READY, ROOT, RIGS, UdpBus, env, read_json, stop, wait_for_line
+from daemons import EMULATOR_READY, ROOT, RIGS, AnyBus, LeanChannel, env, read_json, stop, wait_for_line
 from launcher.host import Host
 
 UNITS = ROOT / "systemd"
@@ -75,7 +75,7 @@ def test_emulator_daemon_notifies_ready_feeds_the_watchdog_and_says_stopping(tmp
     path, sock = notify_socket
     environment = {**env(), "NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "400000"}
     command = [sys.executable, "-m", "emulator", "--config", str(RIGS / "fine_stage" / "emulator.toml"),
-               *UdpBus.fresh().args(), "--pacing", "realtime"]
+               *LeanChannel.fresh().args(), "--pacing", "realtime"]
     emulator = subprocess.Popen(command, stderr=open(tmp_path / "emulator.log", "w"), env=environment, cwd=ROOT)
     try:
         first = messages(sock, "READY=1")
@@ -107,7 +107,7 @@ def test_unit_files_pass_systemd_analyze_verify(tmp_path):
     assert f"{ROOT}/rigs/%i/emulator.toml" in emulator_unit and (RIGS / "fine_stage" / "emulator.toml").exists()
 
 
-def unit_command(unit: str, rig: str, state_dir: Path, bus: UdpBus) -> list[str]:
+def unit_command(unit: str, rig: str, state_dir: Path, bus: AnyBus) -> list[str]:
     """A unit's ExecStart for instance `rig`, as installed in /opt/canrig but pointed at this
     checkout, its interpreter and `state_dir`, on `bus` instead of vcan0, in lockstep."""
     line = next(l for l in (UNITS / unit).read_text().splitlines() if l.startswith("ExecStart="))
@@ -128,11 +128,11 @@ JOBS = {  # two jobs in a row per rig, as a host would request them
 @pytest.mark.processes
 @pytest.mark.parametrize("rig", ["fine_stage", "xy_table"])
 def test_both_units_run_two_jobs_requested_over_the_bus_and_stop_on_sigterm(tmp_path, notify_socket, rig):
-    """Both units' ExecStart (on udp_multicast, lockstep): the controller says READY once it holds
+    """Both units' ExecStart (on a lean-bus channel, lockstep): the controller says READY once it holds
     the rig, feeds the watchdog while it waits for requests (no SYNC in lockstep), runs two jobs
     requested with cantools-encoded frames (what cansend would send), and SIGTERM stops both with 0."""
     path, sock = notify_socket
-    bus = UdpBus.fresh()
+    bus = LeanChannel.fresh()
     state_dir = tmp_path / "state"
     environment = {**env(), "NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "400000"}
     emulator = subprocess.Popen(unit_command("canrig-emulator@.service", rig, state_dir, bus),

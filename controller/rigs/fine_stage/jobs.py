@@ -124,7 +124,7 @@ def _step_results(ctx: JobContext, cfg: ControllerConfig, run, x0: float, step_a
     if run.trace.t:
         from controller.evaluation.plot import plot_step  # matplotlib only here
 
-        plot_step(_shifted(run.trace, x0), title, ctx.out / "plot.png")
+        plot_step(_shifted(run.trace, x0), results, ctx.out / "plot.png", title=title)  # metrics from the results
     return results
 
 

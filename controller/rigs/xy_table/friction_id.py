@@ -122,8 +122,10 @@ def identify_from_trace(
     )
 
 
-def identify_all(config: XYControllerConfig, cbus: ControllerBus, pacing: Pacing, stop: Callable[[], bool]) -> list[dict]:
-    experiment = FrictionExperiment()
+def identify_all(
+    config: XYControllerConfig, cbus: ControllerBus, pacing: Pacing, stop: Callable[[], bool],
+    experiment: FrictionExperiment = FrictionExperiment(),
+) -> list[dict]:
     run_config = replace(config, scenario=replace(config.scenario, duration_s=experiment.duration_s()))
     count_m = {axis: signal_scale(config, config.sensors[pos].message, config.sensors[pos].signal)
                for axis, (pos, _) in AXES.items()}

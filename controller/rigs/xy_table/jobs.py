@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import copy
 import math
-from dataclasses import replace
+from dataclasses import asdict, replace
 from typing import Any
 
 from controller.identification.report import verdict
@@ -24,7 +24,7 @@ from controller.rig import RESET, Job, JobContext, JobFailed, JobOutcome, Parame
 from canwire.config import load_toml
 from controller.laws.cross_coupling import CrossCouplingGains
 from controller.rigs.xy_table.config import XYControllerConfig, load_xy_controller_config
-from controller.rigs.xy_table.friction_id import identify_all, model_levels
+from controller.rigs.xy_table.friction_id import FrictionExperiment, identify_all, model_levels
 from controller.rigs.xy_table.identification import IDENTIFICATION
 from controller.rigs.xy_table.law import ContouringLaw
 from controller.rigs.xy_table.reference import ANGLE, RADIUS, circle_reference
@@ -140,11 +140,16 @@ def _move(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
 
 
 def _friction_id(ctx: JobContext, _p: dict[str, Any]) -> JobOutcome:
+    experiment = FrictionExperiment()
     try:
-        identified = identify_all(ctx.config, ctx.bus, ctx.pacing, ctx.should_stop)
+        identified = identify_all(ctx.config, ctx.bus, ctx.pacing, ctx.should_stop, experiment)
     except RuntimeError as exc:
         raise JobFailed("job_failed", str(exc)) from None
-    results = {"pacing": ctx.pacing.value, "identified": identified, "model": model_levels(ctx.config)}
+    results = {"pacing": ctx.pacing.value, "identified": identified, "model": model_levels(ctx.config),
+               "experiment": asdict(experiment)}  # the commands the velocities were measured at
+    from controller.rigs.xy_table.plot import plot_friction_id  # matplotlib only here
+
+    plot_friction_id(results, ctx.out / "plot.png")
     levels = "; ".join(f"{r['axis']} {'+' if r['direction'] > 0 else '-'}: stiction {r['stiction']:.2f}, "
                        f"Coulomb {r['coulomb']:.2f} PWM#" for r in identified)
     return JobOutcome(True, f"friction identified: {levels}", results, reenable=True)
