@@ -534,8 +534,9 @@ SENDER = textwrap.dedent("""
             for message in db.messages:
                 values = {s.name: (min(s.choices) if s.choices else
                                    s.minimum + (s.maximum - s.minimum) * (k % 10) / 10) for s in message.signals}
+                # a multiplexed message (the job request) takes the signals of its multiplexer's value
                 bus.send(can.Message(arbitration_id=message.frame_id, is_extended_id=message.is_extended_frame,
-                                     data=message.encode(values)))
+                                     data=message.encode(values, strict=not message.is_multiplexed())))
 """)
 
 
@@ -592,8 +593,9 @@ def test_can_logger_records_a_canrig_run_and_cantools_decodes_every_frame(tmp_pa
     assert run.returncode == 0, run.stderr
     db = cantools.database.load_file(str(DBC))
     names = [db.get_message_by_frame_id(int(frame_id, 16)).name for frame_id, _ in log_frames(log)]
-    tx = run.controller["frames"]["tx"]
+    tx = run.daemon["frames"]["tx"]  # the controller daemon's whole life, not only the step job's
     assert names.count("SYNC") == tx["SYNC"] > 0  # every frame the controller sent is in the log
+    assert names.count("CTRL_JobStatus") == tx["CTRL_JobStatus"] > 0 and names.count("CTRL_JobRequest") == 1
     assert names.count("VCM1_Command") == tx["VCM1_Command"]
     assert names.count("XSENS_Position") == run.emulator["frames"]["tx"]["XSENS_Position"]
     lines = cantools_decode(log)
