@@ -31,7 +31,7 @@ from pathlib import Path
 from benchmarks.floor_loop import bus_config_for, floor_loop
 from canwire.bus import resolve_bus_config
 from canwire.stats import distribution
-from launcher.step import _env as child_env
+from launcher.host import env as child_env
 
 ROOT = Path(__file__).resolve().parent.parent
 RIG_DIR = ROOT / "rigs" / "fine_stage"

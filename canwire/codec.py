@@ -173,9 +173,15 @@ class _Layout:
             raise ValueError(f"{message.name}.{crc.name}: CRC-8 needs an 8-bit signal, not {crc.length}")
         self.modulus = 1 << counter.length
         zeros = {s.name: 0 for s in message.signals}
-        # The frame bits of each CRC value alone, encoded by cantools.
+        for sig in message.signals:  # a multiplexed message: any multiplexer value it defines
+            if sig.is_multiplexer:
+                zeros[sig.name] = min(i for s in message.signals if s.multiplexer_signal == sig.name for i in s.multiplexer_ids)
+        # The frame bits of each CRC value alone, encoded by cantools (XOR the frame with CRC 0,
+        # so that a multiplexer value needed to encode at all leaves no bits of its own).
+        base_frame = message.encode({**zeros, self.crc_signal: 0}, scaling=False, strict=False)
         self.crc_patterns = [
-            message.encode({**zeros, self.crc_signal: value}, scaling=False, strict=False) for value in range(256)
+            bytes(a ^ b for a, b in zip(message.encode({**zeros, self.crc_signal: value}, scaling=False, strict=False), base_frame))
+            for value in range(256)
         ]
         byte_aligned = [i for i, b in enumerate(self.crc_patterns[0xFF]) if b == 0xFF]
         if len(byte_aligned) == 1 and all(p[byte_aligned[0]] == v for v, p in enumerate(self.crc_patterns)):

@@ -1,11 +1,11 @@
-"""canrig-contour: paper 003's four control configurations on the circle, as two processes each.
+"""canrig run contour: paper 003's four control configurations on the circle, as two processes each.
 
 For each feedrate it runs the servo alone, with friction compensation (alpha 0.5 and 0.8), with
-cross-coupling (nominal and +50 % gains) and with both, each as an emulator + controller pair
-over the bus, then writes the table of IAE / ITAE and the performance factors
+cross-coupling (nominal and +50 % gains) and with both, each as a fresh emulator + controller
+daemon pair (the table compares runs from the same rest position) with one `circle` job
+requested over the bus, then writes the table of IAE / ITAE and the performance factors
 P = metric / metric(servo only), with P_cc * P_fc beside P_cc,fc (the paper's claim is that they
-are close), and plots the contour error around the circle for every configuration (one figure
-per feedrate, a panel per alpha and cross-coupling gain).
+are close), and plots the contour error around the circle for the four configurations.
 It imports neither side.
 """
 
@@ -19,13 +19,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from canwire.bus import LEAN_INTERFACE
-from launcher.step import _env, bus_arguments, run_pair
+from launcher.host import HostError, bus_arguments, env, run_one_job
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "xy_table"
 FEEDRATES_M_MIN = (0.88, 1.94)  # low and high, reconstructed (rigs/xy_table/controller.toml)
 ALPHAS = (0.5, 0.8)
 CROSS_COUPLING_FACTORS = (1.0, 1.5)
 METRICS = ("iae_m_s", "itae_m_s2")
+JOB_TIMEOUT_S = 600.0
 
 
 @dataclass(frozen=True)
@@ -39,10 +40,9 @@ class Configuration:
             [f"fc{self.alpha:g}"] if self.alpha else [])
         return "+".join(parts) or "servo"
 
-    def arguments(self) -> list[str]:
-        cc = ["--cross-coupling", "on", "--cross-coupling-factor", str(self.cross_coupling_factor)] \
-            if self.cross_coupling_factor else ["--cross-coupling", "off"]
-        return ["--alpha", str(self.alpha), *cc]
+    def parameters(self, feedrate: float) -> dict[str, float]:
+        """The circle job's parameters (cross_coupling 0 = off)."""
+        return {"feedrate": feedrate, "alpha": self.alpha, "cross_coupling": self.cross_coupling_factor or 0.0}
 
 
 def configurations() -> list[Configuration]:
@@ -60,27 +60,25 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
     parser.add_argument("--controller-config", default=str(RIG_DIR / "controller.toml"))
     parser.add_argument("--no-plots", action="store_true")
-    parser.add_argument("-i", "--interface", default=LEAN_INTERFACE)
-    parser.add_argument("-c", "--channel", help="bus channel (default: a fresh one per run)")
+    parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep", help="default: %(default)s")
+    parser.add_argument("--period", type=float, help="control period in s (both daemons)")
+    parser.add_argument("-i", "--interface", default=LEAN_INTERFACE, help="default: %(default)s")
+    parser.add_argument("-c", "--channel", help="bus channel (default: a fresh one per pair of daemons)")
     return parser
-
-
-def run_file(out: Path, feedrate: float, configuration: Configuration) -> Path:
-    """Where the controller writes one run's results (JSON)."""
-    return out / f"run_{feedrate:g}_{configuration.name}.json"
 
 
 def run_configuration(args: argparse.Namespace, feedrate: float, configuration: Configuration, out: Path) -> dict:
     tag = f"{feedrate:g}_{configuration.name}"
-    bus = bus_arguments(args.interface, args.channel)
-    emulator_cmd = [sys.executable, "-m", "emulator", "--config", args.emulator_config, *bus]
-    controller_cmd = [sys.executable, "-m", "controller.rigs.xy_table.cli", "--config", args.controller_config, *bus,
-                      "--feedrate", str(feedrate), *configuration.arguments(), "--results", str(run_file(out, feedrate, configuration)),
-                      "--json"]
-    done = run_pair(emulator_cmd, controller_cmd, out, tag)
-    if done.returncode != 0 or not done.stdout.strip():
-        raise SystemExit(f"canrig-contour: {tag} failed (status {done.returncode}); see {out}/controller_{tag}.log")
-    return json.loads(done.stdout)
+    common = ["--pacing", args.pacing] + (["--period", str(args.period)] if args.period else [])
+    emulator_args = ["--config", args.emulator_config, *common]
+    try:
+        results, _status = run_one_job(out, tag, emulator_args, args.controller_config, common,
+                                       bus_arguments(args.interface, args.channel), "circle", JOB_TIMEOUT_S,
+                                       **configuration.parameters(feedrate))
+    except HostError as exc:
+        raise SystemExit(f"canrig run contour: {tag}: {exc}") from None
+    run_file(out, feedrate, configuration).write_text(json.dumps(results, indent=2) + "\n")
+    return results
 
 
 def performance_table(results: dict[str, dict]) -> list[dict]:
@@ -111,12 +109,17 @@ def markdown(table: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def run_file(out: Path, feedrate: float, configuration: Configuration) -> Path:
+    """Where one run's results (the circle job's results.json) are kept."""
+    return out / f"run_{feedrate:g}_{configuration.name}.json"
+
+
 def plot_contour_errors(out: Path, feedrate: float, path: Path) -> None:
     """Every configuration's contour error at one feedrate, drawn by the XY table's plot module
     in a process of its own (this launcher imports neither side) from the runs' JSON."""
     runs = [a for c in configurations()
             for a in ("--run", f"{c.alpha:g}", f"{c.cross_coupling_factor or 0:g}", str(run_file(out, feedrate, c)))]
-    subprocess.run([sys.executable, "-m", "controller.rigs.xy_table.plot", "--out", str(path), *runs], check=True, env=_env())
+    subprocess.run([sys.executable, "-m", "controller.rigs.xy_table.plot", "--out", str(path), *runs], check=True, env=env())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -138,6 +141,8 @@ def main(argv: list[str] | None = None) -> int:
     (out / "contour_table.json").write_text(json.dumps(table, indent=2) + "\n")
     (out / "contour_table.md").write_text(markdown(table))
     print(markdown(table), end="")
+    runs = len(args.feedrates) * len(configurations())
+    print(f"canrig run contour: {runs} circles, table written to {out / 'contour_table.md'}", file=sys.stderr, flush=True)
     return 0
 
 

@@ -19,9 +19,9 @@ from canwire.codec import BusCodec, load_dbc
 from canwire.crc8 import crc8_sae_j1850
 from daemons import (
     ROOT,
+    DaemonPair,
     LeanChannel,
     UdpBus,
-    controller_command,
     env,
     read_json,
     cycles_missed_in,
@@ -38,7 +38,7 @@ from daemons import (
 pytestmark = pytest.mark.processes
 SHORT = ("--duration", "0.4")
 JUNK_SPACING_S = 0.004
-REALTIME_PERIOD_S = 0.004  # 250 Hz: what this 2-core machine held over udp_multicast (README "Timing")
+REALTIME_PERIOD_S = 0.004  # 250 Hz: what this 2-core machine holds over udp_multicast (README "Timing")
 
 
 def metrics(results: dict, source: str = "true") -> dict:
@@ -57,8 +57,11 @@ def test_step_scenario_runs_over_two_processes(tmp_path):
     assert (tmp_path / "step.png").stat().st_size > 10_000
     # --json prints the same object the results file holds
     assert run.stdout.strip().startswith("{") and '"outcome": "completed"' in run.stdout
-    # Every SYNC the controller sent reached the emulator, and nothing was corrupted.
-    assert run.emulator["frames"]["rx"]["SYNC"] == results["frames"]["tx"]["SYNC"]
+    # Every SYNC the controller daemon sent (connect, enable, the job, the disable at SIGTERM)
+    # reached the emulator, and nothing was corrupted; the job's results count its own cycles.
+    assert run.emulator["frames"]["rx"]["SYNC"] == run.daemon["frames"]["tx"]["SYNC"] == run.daemon["total_cycles"]
+    assert results["frames"]["tx"]["SYNC"] == results["cycle_time"]["cycles"] == 1000
+    assert results["passed"] and results["verdict"].startswith("step 100 um at L_fx = 0 m")
     assert results["frames"]["errors_total"] == 0 and run.emulator["frames"]["errors_total"] == 0
     assert set(run.emulator["drive_states"].values()) == {"SWITCH_ON_DISABLED"}  # clean disable
     assert run.emulator_returncode == 0  # SIGTERM: a clean stop, its report written
@@ -94,7 +97,7 @@ def test_second_dbc_variant_needs_no_code_change(tmp_path):
     assert main.returncode == 0 and variant.returncode == 0, variant.stderr
     variant_db = load_dbc(str(ROOT / "dbc" / "fine_stage_variant.dbc"))
     assert all(m.is_extended_frame for m in variant_db.messages)
-    assert set(variant.controller["frames"]["tx"]) == {"StageSync", "AxisX1_Cmd", "AxisX2_Cmd", "AxisRy_Cmd"}
+    assert set(variant.controller["frames"]["tx"]) == {"StageSync", "AxisX1_Cmd", "AxisX2_Cmd", "AxisRy_Cmd", "HostJobSts", "CtrlHb"}
     assert variant.controller["frames"]["errors_total"] == 0
     m, v = metrics(main.controller), metrics(variant.controller)
     # Only the quantisation of the command (2 mN vs 1 mN) and of the sensors differs.
@@ -124,95 +127,39 @@ def test_sigint_stops_the_emulator_cleanly(tmp_path):
     assert "stopping on SIGINT" in (tmp_path / "emulator.log").read_text()
 
 
-def test_a_dbc_edit_on_one_side_only_is_caught(tmp_path):
-    """The emulator on the variant DBC, the controller on the main one: nothing valid arrives."""
-    bus = LeanChannel.fresh()
-    emulator = start_emulator(bus, tmp_path, "fine_stage_variant")
-    try:
-        done = subprocess.run(
-            controller_command(bus, tmp_path, "fine_stage", *SHORT), capture_output=True, text=True,
-            env=env(), cwd=ROOT, timeout=120,
-        )
-    finally:
-        stop(emulator)
-    assert done.returncode == 1
-    assert "no_answer" in done.stderr.splitlines()[-1]
-    # The emulator counted the controller's SYNCs as frames it does not know, and answered none.
-    emulator_frames = read_json(tmp_path / "emulator.json")["frames"]
-    assert emulator_frames["errors"]["unknown_id"] > 0 and emulator_frames["rx_total"] == 0
-
-
-def test_sigterm_stops_the_controller_cleanly(tmp_path):
-    bus = LeanChannel.fresh()
-    emulator = start_emulator(bus, tmp_path)
-    log = tmp_path / "controller.log"
-    try:
-        controller = subprocess.Popen(
-            controller_command(bus, tmp_path, "fine_stage", "--duration", "600"),
-            stderr=open(log, "w"), env=env(), cwd=ROOT,
-        )
-        wait_for_line(log, "all drives operation enabled")
-        assert stop(controller, signal.SIGTERM) == 0
-    finally:
-        stop(emulator)
-    results = read_json(tmp_path / "controller.json")
-    assert results["outcome"] == "stopped"
-    assert read_json(tmp_path / "emulator.json")["drive_states"] == {
-        "vcm_x1": "SWITCH_ON_DISABLED", "vcm_x2": "SWITCH_ON_DISABLED", "theta_y": "SWITCH_ON_DISABLED",
-    }
-
-
-def test_killed_emulator_is_detected_and_the_controller_stops(tmp_path):
-    bus = LeanChannel.fresh()
-    emulator = start_emulator(bus, tmp_path, "fine_stage", "--pacing", "realtime", "--period", str(REALTIME_PERIOD_S))
-    log = tmp_path / "controller.log"
-    controller = subprocess.Popen(
-        controller_command(bus, tmp_path, "fine_stage", "--duration", "600", "--pacing", "realtime", "--period", str(REALTIME_PERIOD_S)),
-        stderr=open(log, "w"), env=env(), cwd=ROOT,
-    )
-    try:
-        wait_for_line(log, "all drives operation enabled")
-        emulator.kill()
-        assert controller.wait(timeout=60) == 1
-    finally:
-        stop(controller)
-        stop(emulator)
-    last_line = log.read_text().strip().splitlines()[-1]
-    assert "feedback_lost" in last_line and "x_m" in last_line
-    assert read_json(tmp_path / "controller.json")["outcome"] == "feedback_lost"
+# A DBC edit on one side only, SIGTERM and a killed emulator: tests/test_daemon.py (the
+# controller is a daemon that stays up, reports and reconnects).
 
 
 def test_bad_frames_from_a_third_node_change_nothing(tmp_path):
-    """Junk on the bus during a lockstep run: counted by both daemons, trace bit-identical."""
+    """Junk on the bus during a lockstep job: counted by both daemons, trace bit-identical."""
     clean = run_pair(tmp_path / "clean", *SHORT, "--trace", str(tmp_path / "clean.csv"))
     assert clean.returncode == 0, clean.stderr
-
-    bus = LeanChannel.fresh()
-    (tmp_path / "dirty").mkdir()
-    emulator = start_emulator(bus, tmp_path / "dirty")
-    controller = subprocess.Popen(
-        controller_command(bus, tmp_path / "dirty", "fine_stage", *SHORT, "--trace", str(tmp_path / "dirty.csv")),
-        stderr=open(tmp_path / "dirty" / "controller.log", "w"), env=env(), cwd=ROOT,
-    )
-    injector = bus.open()
-    try:
-        _inject_junk(injector, controller)
-        assert controller.wait(timeout=120) == 0
-    finally:
-        injector.shutdown()
-        stop(controller)
-        stop(emulator)
-    assert (tmp_path / "dirty.csv").read_bytes() == (tmp_path / "clean.csv").read_bytes()
+    injector = None
+    with DaemonPair(tmp_path / "dirty") as pair:
+        pair.host.wait_ready()
+        counter = pair.host.send("step", L_fx=0.0, duration=float(SHORT[1]))
+        injector = pair.bus.open()
+        try:
+            _inject_junk(injector, lambda: (s := pair.host.last) is not None and s.job_counter == counter
+                         and s.state in ("done", "fault"), pair.host)
+        finally:
+            injector.shutdown()
+        status = pair.host.last
+    assert status.state == "done" and status.error == "none"
+    folder = pair.folder(counter, "step")
+    assert (folder / "trace.csv").read_bytes() == (tmp_path / "clean.csv").read_bytes()
     emulator_errors = read_json(tmp_path / "dirty" / "emulator.json")["frames"]["errors"]
-    controller_errors = read_json(tmp_path / "dirty" / "controller.json")["frames"]["errors"]
+    controller_errors = read_json(folder / "results.json")["frames"]["errors"]
     for kind in ("unknown_id", "wrong_length", "bad_crc", "out_of_range"):
         assert emulator_errors.get(kind, 0) > 0, kind
     assert emulator_errors.get("repeated_counter", 0) + emulator_errors.get("stale_counter", 0) > 0
     assert controller_errors.get("bad_crc", 0) > 0 and controller_errors.get("wrong_length", 0) > 0
 
 
-def _inject_junk(bus: can.BusABC, controller: subprocess.Popen) -> None:
-    """While the controller runs, one bad frame of a rotating kind every few ms.
+def _inject_junk(bus: can.BusABC, done, host) -> None:
+    """While the controller's job runs (until `done()`, the host's last status says so), one bad
+    frame of a rotating kind every few ms.
 
     Genuine commands come about every millisecond, so no two junk frames land between two
     genuine ones on one ID (three counter rejects in a row would rightly resync the receiver).
@@ -225,7 +172,8 @@ def _inject_junk(bus: can.BusABC, controller: subprocess.Popen) -> None:
     kinds = ["unknown", "short", "bad_crc", "replay", "range", "sensor_crc", "sensor_short"]
     k = 0
     next_junk = time.monotonic()
-    while controller.poll() is None:
+    while not done():
+        host.poll(0.0)  # the status frames the host's own bus received meanwhile
         frame = bus.recv(timeout=0.001)
         if frame is not None and frame.arbitration_id == command.frame_id and not frame.is_extended_id:
             last_genuine = frame
