@@ -24,14 +24,12 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 from benchmarks.floor_loop import bus_config_for, floor_loop
 from canwire.bus import resolve_bus_config
 from canwire.stats import distribution
-from launcher.host import env as child_env
+from launcher.host import HostError, run_one_job
 
 ROOT = Path(__file__).resolve().parent.parent
 RIG_DIR = ROOT / "rigs" / "fine_stage"
@@ -41,7 +39,6 @@ TIMING_CONFIGS = {
     "realtime": (ROOT / "benchmarks" / "timing_emulator.toml", ROOT / "benchmarks" / "timing_controller.toml"),
     "lockstep": (EMULATOR_CONFIG, CONTROLLER_CONFIG),
 }
-STOP_TIMEOUT_S = 10.0  # SIGTERM, then kill after this long
 TRANSPORTS = (None, "udp_multicast")  # None: canrig's default (canwire/bus.py)
 # Issue 11's figures for this machine, quiet, 60 s (the floor's ratios, and absolute bounds).
 TARGETS = {"miss_over_floor": 2.0, "miss_percent": 1.0, "lateness_p99_over_floor": 1.5,
@@ -55,35 +52,17 @@ def build_parser() -> argparse.ArgumentParser:
                         help="realtime run and floor loop length, s (default %(default)s)")
     parser.add_argument("--lockstep-seconds", type=float, default=5.0, help="lockstep run, simulated s (default %(default)s)")
     parser.add_argument("--sleep-seconds", type=float, default=3.0, help="sleep-only loop, s (default %(default)s)")
+    parser.add_argument("--busy-poll-us", type=float, default=0.0,
+                        help="both daemons' --busy-poll-us (default: %(default)s, off)")
     parser.add_argument("--interface", action="append", help="transport(s) to measure (default: canrig's default and udp_multicast)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     parser.add_argument("--output", help="also write the JSON here")
     return parser
 
 
-def stop(proc: subprocess.Popen) -> None:
-    """SIGTERM (the daemons then write their results), and kill if it is still there after a while."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=STOP_TIMEOUT_S)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-
-
-@contextmanager
-def child(cmd: list[str], **popen_kwargs) -> Iterator[subprocess.Popen]:
-    """A child process that is stopped on leaving, whatever the reason (error, Ctrl-C, SIGTERM)."""
-    proc = subprocess.Popen(cmd, env=child_env(), **popen_kwargs)
-    try:
-        yield proc
-    finally:
-        stop(proc)
-
-
-def tail(path: Path, lines: int = 5) -> str:
-    return "\n".join(path.read_text(errors="replace").splitlines()[-lines:]) if path.exists() else ""
+def bus_flags(config: dict) -> list[str]:
+    flags = ["--interface", config["interface"], "--channel", str(config["channel"])]
+    return flags + (["--port", str(config["port"])] if config.get("port") else [])
 
 
 def sleep_floor(period: float, seconds: float) -> dict | None:
@@ -99,30 +78,21 @@ def sleep_floor(period: float, seconds: float) -> dict | None:
     return distribution(lateness)
 
 
-def bus_flags(config: dict) -> list[str]:
-    flags = ["--interface", config["interface"], "--channel", str(config["channel"])]
-    return flags + (["--port", str(config["port"])] if config.get("port") else [])
-
-
-def run_pair(bus_config: dict, pacing: str, period: float, duration: float, workdir: Path) -> tuple[dict, dict]:
-    """Emulator and controller on `bus_config`; the controller's and the emulator's results."""
-    common = [*bus_flags(bus_config), "--pacing", pacing, "--period", str(period), "--log-level", "WARNING"]
+def run_pair(bus_config: dict, pacing: str, args: argparse.Namespace, duration: float, workdir: Path) -> tuple[dict, dict]:
+    """Emulator and controller daemons on `bus_config`, the step job for `duration`; the job's
+    results and the emulator's report."""
     stem = f"{bus_config['interface']}_{pacing}"
-    emulator_json, emulator_log, controller_log = (workdir / f"{name}_{stem}.{ext}" for name, ext in
-                                                   (("emulator", "json"), ("emulator", "log"), ("controller", "log")))
+    common = ["--pacing", pacing, "--period", str(args.period)]
+    poll = ["--busy-poll-us", str(args.busy_poll_us)] if args.busy_poll_us else []
     emulator_config, controller_config = TIMING_CONFIGS[pacing]
-    emulator_cmd = [sys.executable, "-m", "emulator", "--config", str(emulator_config), *common, "--results", str(emulator_json)]
-    controller_cmd = [sys.executable, "-m", "controller", "--config", str(controller_config), *common,
-                      "--duration", str(duration), "--json"]
-    with open(emulator_log, "w") as elog, open(controller_log, "w") as clog:
-        with child(emulator_cmd, stderr=elog) as emulator:
-            with child(controller_cmd, stdout=subprocess.PIPE, stderr=clog, text=True) as controller:
-                stdout, _ = controller.communicate(timeout=60 + 30 * duration)
-    if not stdout.strip():
-        raise RuntimeError(f"{stem}: controller gave no results (status {controller.returncode}):\n{tail(controller_log)}")
-    if not emulator_json.exists():
-        raise RuntimeError(f"{stem}: emulator wrote no results (status {emulator.returncode}):\n{tail(emulator_log)}")
-    return json.loads(stdout), json.loads(emulator_json.read_text())
+    emulator_json = workdir / f"emulator_{stem}.json"
+    emulator_args = ["--config", str(emulator_config), *common, *poll, "--results", str(emulator_json)]
+    try:
+        results, _ = run_one_job(workdir, stem, emulator_args, controller_config, [*common, *poll], bus_flags(bus_config),
+                                 "step", 120 + 30 * duration, duration=duration)
+    except HostError as exc:
+        raise RuntimeError(f"{stem}: {exc}") from None
+    return results, json.loads(emulator_json.read_text())
 
 
 def realtime_figures(results: dict, emulator: dict) -> dict:
@@ -184,9 +154,9 @@ def measure_transport(interface: str | None, args: argparse.Namespace, workdir: 
     print(f"canrig benchmark: {name}: floor loop, {args.realtime_seconds:g} s", file=sys.stderr, flush=True)
     floor = floor_loop(bus_config_for(interface), args.period, args.realtime_seconds)
     print(f"canrig benchmark: {name}: realtime run, {args.realtime_seconds:g} s", file=sys.stderr, flush=True)
-    realtime = realtime_figures(*run_pair(bus_config_for(interface), "realtime", args.period, args.realtime_seconds, workdir))
+    realtime = realtime_figures(*run_pair(bus_config_for(interface), "realtime", args, args.realtime_seconds, workdir))
     print(f"canrig benchmark: {name}: lockstep run, {args.lockstep_seconds:g} simulated s", file=sys.stderr, flush=True)
-    lockstep = lockstep_figures(run_pair(bus_config_for(interface), "lockstep", args.period, args.lockstep_seconds, workdir)[0])
+    lockstep = lockstep_figures(run_pair(bus_config_for(interface), "lockstep", args, args.lockstep_seconds, workdir)[0])
     return {"interface": name, "floor": floor, "realtime": realtime, "lockstep": lockstep,
             "targets": verdicts(floor, realtime, lockstep)}
 

@@ -39,6 +39,17 @@ def open_bus_from(args: argparse.Namespace) -> tuple[can.BusABC, str]:
     return open_bus(config), describe(config)
 
 
+def non_negative(text: str) -> float:
+    """An argparse type: a finite or infinite number >= 0 (nan refused), with one line otherwise."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a non-negative number, got {text}") from None
+    if not value >= 0.0:
+        raise argparse.ArgumentTypeError(f"must be a non-negative number, got {text}")
+    return value
+
+
 def load_then_open_bus(program: str, args: argparse.Namespace, load: Callable[[], T]) -> tuple[T, can.BusABC, str] | int:
     """What `load` builds from the config, the bus and its description; or, after one line
     naming the problem, the exit status: EXIT_BAD_CONFIG (a ValueError, which ConfigError is)

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from canwire.codec import FrameStats, Rx, RxError
+from canwire.gc_quiet import quiet_gc
 from canwire.config import ConfigError
 from canwire.daemon import (
     EXIT_BAD_CONFIG,
@@ -36,6 +37,7 @@ from canwire.daemon import (
     add_bus_arguments,
     fail,
     load_then_open_bus,
+    non_negative,
     setup_logging,
     write_json,
 )
@@ -69,6 +71,9 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, tuple[str, ...]]]
     parser.add_argument("--results-dir", help="one sub-folder per job here (default: the config's [supervision] results_dir)")
     parser.add_argument("--pacing", choices=[p.value for p in Pacing], default="lockstep", help="default: %(default)s")
     parser.add_argument("--period", type=float, help="control period in s (overrides the config)")
+    parser.add_argument("--busy-poll-us", type=non_negative, default=0.0,
+                        help="poll the bus without sleeping for up to this many us while a cycle's answers are "
+                             "awaited; saves the wake-up of an idle CPU at the price of that CPU time (default: 0, off)")
     ident = parser.add_argument_group("the identify job")
     ident.add_argument("--identification", help="identification config the identify job runs "
                                                 "(default: identify.toml beside --config, if there is one)")
@@ -96,10 +101,13 @@ def main(argv: list[str] | None = None) -> int:
     (config, identification), bus, where = started
     results_dir = Path(args.results_dir or config.supervision.results_dir or "results/controller")
     try:
-        daemon = Daemon(rig, config, ControllerBus(config, bus), Pacing(args.pacing), results_dir, identification, stop)
+        cbus = ControllerBus(config, bus, busy_poll_s=args.busy_poll_us * 1e-6)
+        daemon = Daemon(rig, config, cbus, Pacing(args.pacing), results_dir, identification, stop)
         log.info("%s controller on %s, %s pacing; jobs: %s; results in %s", rig.title, where, args.pacing,
                  ", ".join(daemon.jobs), results_dir)
-        daemon.run()
+        with quiet_gc() as quiet:  # no collector pause inside a cycle; young objects after each one
+            cbus.cycle_hooks.append(quiet.collect_if_due)
+            daemon.run()
     finally:
         bus.shutdown()
     return EXIT_OK

@@ -6,7 +6,9 @@ import argparse
 import logging
 import sys
 
-from canwire.daemon import EXIT_OK, StopFlag, add_bus_arguments, load_then_open_bus, setup_logging, write_json
+from canwire.daemon import (
+    EXIT_OK, StopFlag, add_bus_arguments, load_then_open_bus, non_negative, setup_logging, write_json,
+)
 from emulator.config import load_emulator_config
 from emulator.service import EmulatorService, Pacing
 
@@ -27,13 +29,6 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--results", help="write frame counts and timing statistics here (JSON) at exit")
     add_bus_arguments(parser)
     return parser
-
-
-def non_negative(text: str) -> float:
-    value = float(text)
-    if not value >= 0.0:  # also refuses nan
-        raise argparse.ArgumentTypeError(f"must be a non-negative number, got {text}")
-    return value
 
 
 def main(argv: list[str] | None = None) -> int:
