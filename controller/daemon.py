@@ -322,8 +322,8 @@ class Daemon:
         log.info("stopping: disabling the drives")
         connected = self.state not in (State.CONNECTING,)
         self.loop.shut_down(Outcome.STOPPED if connected else Outcome.FEEDBACK_LOST, give_up_when_silent=True)
-        self._merge_frames()
         self.bus.send_message(self.sup.heartbeat_message, {self.config.nmt_state_signal: 4})  # NMT stopped
+        self._merge_frames()  # after the last frame, so the report counts every one sent
         write_json(self.results_dir / "daemon.json", {
             "rig": self.rig.name, "pacing": self.pacing.value, "jobs": self.history, "reconnects": self.reconnects,
             "frames": self.lifetime_frames.as_dict(), "total_cycles": self.loop.total_cycles,

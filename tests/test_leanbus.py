@@ -596,6 +596,7 @@ def test_can_logger_records_a_canrig_run_and_cantools_decodes_every_frame(tmp_pa
     tx = run.daemon["frames"]["tx"]  # the controller daemon's whole life, not only the step job's
     assert names.count("SYNC") == tx["SYNC"] > 0  # every frame the controller sent is in the log
     assert names.count("CTRL_JobStatus") == tx["CTRL_JobStatus"] > 0 and names.count("CTRL_JobRequest") == 1
+    assert names.count("CTRL_Heartbeat") == tx["CTRL_Heartbeat"]  # its last one (NMT stopped) counted too
     assert names.count("VCM1_Command") == tx["VCM1_Command"]
     assert names.count("XSENS_Position") == run.emulator["frames"]["tx"]["XSENS_Position"]
     lines = cantools_decode(log)

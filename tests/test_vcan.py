@@ -218,8 +218,11 @@ def test_cantools_decodes_every_expected_message_of_the_capture_to_sane_values(l
     for name, rows in values.items():  # every value within its DBC range
         message = db.get_message_by_name(name)
         for signal_ in message.signals:
-            column = [row[signal_.name] for row in rows]
-            assert signal_.minimum <= min(column) and max(column) <= signal_.maximum, (name, signal_.name)
+            # A multiplexed message (the job request) carries only its multiplexer value's signals.
+            column = [row[signal_.name] for row in rows if signal_.name in row]
+            assert signal_.multiplexer_ids is not None or column, (name, signal_.name)
+            if column:
+                assert signal_.minimum <= min(column) and max(column) <= signal_.maximum, (name, signal_.name)
     step_m = 100e-6
     for name in ("XSENS_Position", "TRUTH_Xm"):
         x = [next(iter(row.values())) for row in values[name]]
@@ -296,10 +299,13 @@ def test_replaying_the_captured_commands_into_a_fresh_emulator_reproduces_its_fe
 
 def _cyclic_feedback(frames: list[CapturedFrame], db) -> dict[str, list[dict]]:
     """The emulator's answers to SYNC (sensors, drive feedback, truth), decoded, in order."""
+    emulator = _rig_toml("fine_stage", "emulator")
+    answers = {d["feedback"]["message"] for d in emulator["drives"].values()}
+    answers |= {s["message"] for s in emulator["sensors"].values()} | {t["message"] for t in emulator["truth"].values()}
     rows: dict[str, list[dict]] = {}
     for frame in frames:
         message = db.get_message_by_frame_id(frame.can_id)
-        if 0x181 <= message.frame_id <= 0x1FF or message.name.startswith("TRUTH_"):
+        if message.name in answers:
             rows.setdefault(message.name, []).append(db.decode_message(frame.can_id, frame.data, decode_choices=False))
     return rows
 
