@@ -256,7 +256,7 @@ def test_capture_frame_counts_match_what_both_daemons_report(lockstep, db):
     # And everything the emulator sent reached the controller, but the boot-up heartbeats it
     # sent before the controller was started (one per node).
     # The heartbeats may also miss the one the last SYNC brought, after the controller's last read.
-    heartbeats = {m.name for m in db.messages if 0x701 <= m.frame_id <= 0x77F}
+    heartbeats = {m.name for m in db.messages if 0x701 <= m.frame_id <= 0x77F} & set(emulator["tx"])  # the nodes'; not the controller's
     received = Counter(controller["rx"]) + Counter(controller["ignored"])
     missed = {n: captured[n] - received[n] for n in emulator["tx"]}
     assert {n: missed[n] for n in emulator["tx"] if n not in heartbeats} == {n: 0 for n in emulator["tx"] if n not in heartbeats}
