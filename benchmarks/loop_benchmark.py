@@ -48,8 +48,9 @@ TARGETS = {"miss_over_floor": 2.0, "miss_percent": 1.0, "lateness_p99_over_floor
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="canrig benchmark", description=__doc__.splitlines()[0])
     parser.add_argument("--period", type=float, default=0.001, help="control period in s (default %(default)s)")
-    parser.add_argument("--realtime-seconds", type=float, default=60.0,
-                        help="realtime run and floor loop length, s (default %(default)s)")
+    parser.add_argument("--realtime-seconds", type=float, default=25.0,
+                        help="realtime run and floor loop length, s; at most 25.5, what the step job's duration "
+                             "signal holds (default %(default)s)")
     parser.add_argument("--lockstep-seconds", type=float, default=5.0, help="lockstep run, simulated s (default %(default)s)")
     parser.add_argument("--sleep-seconds", type=float, default=3.0, help="sleep-only loop, s (default %(default)s)")
     parser.add_argument("--busy-poll-us", type=float, default=0.0,
