@@ -72,6 +72,12 @@ class Host:
         self.log = log or (lambda line: print(line, file=sys.stderr, flush=True))
         self.last: Status | None = None
 
+    def status_filters(self) -> list[dict]:
+        """python-can filters that pass the status frames alone."""
+        extended = self.status_message.is_extended_frame
+        return [{"can_id": self.status_message.frame_id, "can_mask": 0x1FFFFFFF if extended else 0x7FF,
+                 "extended": extended}]
+
     # ---- status --------------------------------------------------------------------------
 
     def poll(self, timeout_s: float) -> Status | None:
@@ -234,6 +240,14 @@ class Daemons:
     def __enter__(self) -> Host:
         self.out.mkdir(parents=True, exist_ok=True)
         self._bus = open_host_bus(self.bus_args)  # listening before the controller's first status
+        try:
+            host = Host(self.controller_config, self._bus)
+        except BaseException:
+            self._bus.shutdown()
+            raise
+        # The status frames only: on the lean bus the senders then skip this process for every
+        # other frame, so a 1 kHz loop does not wake a third process on a 2-vCPU machine.
+        self._bus.set_filters(host.status_filters())
         emulator_log = self.out / f"emulator_{self.tag}.log"
         self.emulator = subprocess.Popen([sys.executable, "-m", "emulator", *self.emulator_args, *self.bus_args],
                                          stderr=open(emulator_log, "w"), env=env())
@@ -247,7 +261,7 @@ class Daemons:
         except BaseException:
             self.__exit__(None, None, None)
             raise
-        return Host(self.controller_config, self._bus)
+        return host
 
     def __exit__(self, *_exc) -> None:
         if self.controller is not None:

@@ -7,7 +7,7 @@ import select
 import socket
 import time
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
 
@@ -16,7 +16,7 @@ from can import BusABC, CanProtocol, Message
 from can.typechecking import AutoDetectedConfig, CanFilters
 
 from leanbus import wire
-from leanbus.members import LOOPBACK, ChannelError, Membership, default_root
+from leanbus.members import LOOPBACK, ChannelError, Membership, default_root, passes
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +39,9 @@ class LeanBus(BusABC):
         receiver that falls behind has at most that many frames queued (what comes while it
         is full is dropped), not seconds of stale ones. A recorder that must not lose a frame
         asks for more.
-    :param can_filters: python-can filters, applied in software by BusABC.
+    :param can_filters: python-can filters, applied in software by BusABC, and published to the
+        senders, which send this bus no datagram none of whose frames passes (SocketCAN filters
+        in the kernel: a filtered-out frame never wakes the socket).
     """
 
     def __init__(
@@ -60,6 +62,7 @@ class LeanBus(BusABC):
         self._batch_depth = 0
         self._tx_frames: list[bytes] = []
         self._tx_stamps: list[float] = []
+        self._tx_ids: list[tuple[int, bool]] = []  # the queued frames' (arbitration_id, is_extended_id)
         self._tx_bytes = 0
         self._seq = 0
         self._pending: deque[Message] = deque()
@@ -117,10 +120,10 @@ class LeanBus(BusABC):
             raise can.CanOperationError("cannot send a CAN FD frame on a leanbus opened with fd=False")
         stamp = time.time()
         if self._always_batch or self._batch_depth:
-            self._queue(wire.encode_frame(msg), stamp)
+            self._queue(wire.encode_frame(msg), stamp, (msg.arbitration_id, msg.is_extended_id))
         else:
             self._seq = (self._seq + 1) & 0xFF
-            self._transmit(wire.encode_one(msg, stamp, self._seq, self._tail))
+            self._transmit(wire.encode_one(msg, stamp, self._seq, self._tail), ((msg.arbitration_id, msg.is_extended_id),))
 
     @contextmanager
     def batch(self) -> Iterator[LeanBus]:
@@ -143,27 +146,32 @@ class LeanBus(BusABC):
         if not self._tx_frames:
             return
         datagram = wire.encode_batch(self._tx_frames, self._tx_stamps, self._next_seq(), self._tail)
-        self._tx_frames, self._tx_stamps, self._tx_bytes = [], [], 0
-        self._transmit(datagram)
+        ids = self._tx_ids
+        self._tx_frames, self._tx_stamps, self._tx_ids, self._tx_bytes = [], [], [], 0
+        self._transmit(datagram, ids)
 
-    def _queue(self, frame: bytes, stamp: float) -> None:
+    def _queue(self, frame: bytes, stamp: float, frame_id: tuple[int, bool]) -> None:
         if wire.batch_size(self._tx_bytes + len(frame), len(self._tx_frames) + 1) > wire.MAX_DATAGRAM:
             self.flush_tx_buffer()
         self._tx_frames.append(frame)
         self._tx_stamps.append(stamp)
+        self._tx_ids.append(frame_id)
         self._tx_bytes += len(frame)
 
     def _next_seq(self) -> int:
         self._seq = (self._seq + 1) & 0xFF
         return self._seq
 
-    def _transmit(self, datagram: bytes) -> None:
+    def _transmit(self, datagram: bytes, ids: Sequence[tuple[int, bool]]) -> None:
+        """The datagram to every member whose filters pass one of its frames (`ids`)."""
         members = self._members
         now = time.monotonic()
         if members.due(now):
             members.refresh(now)
         failed: list[str] = []
-        for address in members.peers:
+        for address, filters in zip(members.peers, members.peer_filters):
+            if filters is not None and not any(passes(filters, *frame_id) for frame_id in ids):
+                continue
             try:
                 self._sock.sendto(datagram, address)
             except OSError as exc:
@@ -172,6 +180,15 @@ class LeanBus(BusABC):
             self._sock.sendto(datagram, (LOOPBACK, self._port))
         if failed:
             raise can.CanOperationError(f"leanbus send failed for {', '.join(failed)}")
+
+    def _apply_filters(self, filters: CanFilters | None) -> None:
+        """Publish the filters to the senders (BusABC still applies them to what arrives: a
+        batch may carry frames they do not pass)."""
+        published = None if not filters else [(f["can_id"], f["can_mask"], f.get("extended")) for f in filters]
+        try:
+            self._members.publish_filters(published)
+        except OSError as exc:  # the senders then send us everything: slower, never wrong
+            log.warning("leanbus %s: filters not published: %s", self._channel, exc)
 
     # ---- receiving -----------------------------------------------------------------------
 

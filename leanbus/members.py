@@ -3,6 +3,7 @@
     $LEANBUS_DIR or /tmp/leanbus-<uid>/   the root, mode 0700, one per user
         <channel>/                        one directory per bus
             <port>                        a member: its socket's port on 127.0.0.1, flock()ed while it lives
+            <port>.filters                its acceptance filters, if it set any (see below)
 
 A member holds an exclusive flock() on its file for as long as its bus is open; the kernel drops
 the lock when the process dies, however it dies. So a file whose lock can be taken belongs to
@@ -10,6 +11,14 @@ nobody: whoever finds one removes it (a sender sweeps its channel once a second;
 every channel under the root, so a killed run's directory does not outlive the next run). Senders
 re-list the directory when its mtime moves, checked at most once a millisecond, so a member
 that joins a running bus hears every frame sent from about a millisecond after it opened.
+
+A member's filters live beside its file, as SocketCAN keeps a socket's CAN_RAW_FILTER in the
+kernel: a sender skips a member that none of a datagram's frames would pass, so a tool that
+listens for one ID is not woken by every frame of a 1 kHz loop (on a VM a wake-up costs the
+sender tens of microseconds). The file is replaced whole (rename), which moves the directory's
+mtime, and names its member's lock file by inode, so a stale one never applies to a later
+member of the same port. A file that cannot be read means no filters: frames are sent, and the
+receiver's own (software) filtering still applies, so the worst case is a wasted wake-up.
 """
 
 from __future__ import annotations
@@ -32,6 +41,11 @@ SWEEP_S = 1.0  # and probes every member's lock this often (crashed members leav
 MTIME_SLACK_NS = 50_000_000
 JOIN_ATTEMPTS = 50
 LOOPBACK = "127.0.0.1"
+FILTERS_SUFFIX = ".filters"
+TEMPORARY_PREFIX = "."  # a filters file being written: .<port>.filters
+
+# (can_id, can_mask, extended or None): a python-can filter, as BusABC matches it
+Filter = tuple[int, int, "bool | None"]
 CHANNEL_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,99}")
 
 
@@ -77,6 +91,7 @@ class Membership:
         self._next_check = 0.0
         self._next_sweep = 0.0
         self.peers: tuple[tuple[str, int], ...] = ()  # the other members' addresses
+        self.peer_filters: tuple[tuple[Filter, ...] | None, ...] = ()  # theirs, None: no filters
 
     def join(self) -> None:
         """Create and lock our file, clear out members that died, list the others."""
@@ -131,11 +146,43 @@ class Membership:
     def _list(self) -> None:
         self._mtime_ns = os.stat(self._dir_fd).st_mtime_ns
         self._listed_ns = time.time_ns()
-        ports = (int(name) for name in os.listdir(self._dir_fd) if name.isdigit())
-        peers = tuple((LOOPBACK, port) for port in ports if port != self.port)
+        names = os.listdir(self._dir_fd)
+        with_filters = {name[: -len(FILTERS_SUFFIX)] for name in names if name.endswith(FILTERS_SUFFIX)}
+        ports = [int(name) for name in names if name.isdigit() and int(name) != self.port]
+        peers = tuple((LOOPBACK, port) for port in ports)
         if peers != self.peers:
-            log.debug("leanbus %s: members %s", self.directory.name, [port for _, port in peers])
+            log.debug("leanbus %s: members %s", self.directory.name, ports)
         self.peers = peers
+        self.peer_filters = tuple(self._read_filters(str(port)) if str(port) in with_filters else None
+                                  for port in ports)
+
+    def _read_filters(self, name: str) -> tuple[Filter, ...] | None:
+        """A member's published filters; None (send it everything) if they cannot be read or
+        belong to an earlier member of that port."""
+        try:
+            fd = os.open(name + FILTERS_SUFFIX, os.O_RDONLY | os.O_CLOEXEC, dir_fd=self._dir_fd)
+            try:
+                text = os.read(fd, 1 << 16).decode()
+            finally:
+                os.close(fd)
+            inode, *lines = text.splitlines()
+            if int(inode) != os.stat(name, dir_fd=self._dir_fd).st_ino:
+                return None
+            return tuple(_parse_filter(line) for line in lines)
+        except (OSError, ValueError):
+            return None
+
+    def publish_filters(self, filters: list[Filter] | None) -> None:
+        """Ours, for the senders (None: every frame). Written to a temporary name, then renamed."""
+        path = self.directory / f"{self.port}{FILTERS_SUFFIX}"
+        if filters is None:
+            path.unlink(missing_ok=True)
+            return
+        lines = [str(os.fstat(self._lock_fd).st_ino)]
+        lines += [f"{can_id} {can_mask} {'-' if extended is None else int(extended)}" for can_id, can_mask, extended in filters]
+        temporary = self.directory / f"{TEMPORARY_PREFIX}{self.port}{FILTERS_SUFFIX}"
+        temporary.write_text("\n".join(lines) + "\n")
+        os.replace(temporary, path)
 
     def sweep(self, names: list[str] | None = None) -> None:
         """Remove the files (all, or `names`) of members whose lock is free: their process is gone."""
@@ -143,11 +190,15 @@ class Membership:
         for name in os.listdir(self._dir_fd) if names is None else names:
             if name.isdigit() and int(name) != self.port:
                 _remove_if_dead(self._dir_fd, name, self.directory)
+        if names is None:
+            _remove_orphan_filters(self._dir_fd, self.directory)
 
     def leave(self) -> None:
-        """Our file goes (unlinked before the lock drops), then the directories if now empty."""
+        """Our files go (unlinked before the lock drops, the filters first), then the directories
+        if now empty."""
         if self._lock_fd >= 0:
             if _same_file(self._lock_fd, self._path):
+                (self.directory / f"{self.port}{FILTERS_SUFFIX}").unlink(missing_ok=True)
                 self._path.unlink(missing_ok=True)
             os.close(self._lock_fd)
             self._lock_fd = -1
@@ -157,7 +208,22 @@ class Membership:
         _rmdir_if_empty(self.directory)
         if self._own_root:
             _rmdir_if_empty(self.directory.parent)
-        self.peers = ()
+        self.peers, self.peer_filters = (), ()
+
+
+def _parse_filter(line: str) -> Filter:
+    can_id, can_mask, extended = line.split()
+    return int(can_id), int(can_mask), None if extended == "-" else bool(int(extended))
+
+
+def passes(filters: tuple[Filter, ...], arbitration_id: int, is_extended_id: bool) -> bool:
+    """Whether a frame passes any of the filters, as python-can's BusABC._matches_filters decides."""
+    for can_id, can_mask, extended in filters:
+        if extended is not None and extended != is_extended_id:
+            continue
+        if (can_id ^ arbitration_id) & can_mask == 0:
+            return True
+    return False
 
 
 def _same_file(fd: int, path: Path) -> bool:
@@ -176,9 +242,20 @@ def _remove_if_dead(dir_fd: int, name: str, directory: Path) -> None:
     try:
         if Membership._lock(fd) and _same_file(fd, directory / name):
             log.debug("leanbus: removing %s (its member is gone)", directory / name)
+            (directory / f"{name}{FILTERS_SUFFIX}").unlink(missing_ok=True)
             (directory / name).unlink(missing_ok=True)
     finally:
         os.close(fd)
+
+
+def _remove_orphan_filters(dir_fd: int, directory: Path) -> None:
+    """Filters files (or half-written ones) whose member's file is gone: a process killed
+    between the two unlinks, or while writing."""
+    names = os.listdir(dir_fd)
+    members = {name for name in names if name.isdigit()}
+    for name in names:
+        if name.endswith(FILTERS_SUFFIX) and name.lstrip(TEMPORARY_PREFIX)[: -len(FILTERS_SUFFIX)] not in members:
+            (directory / name).unlink(missing_ok=True)
 
 
 def _sweep_other_channels(ours: Path) -> None:
@@ -194,6 +271,7 @@ def _sweep_other_channels(ours: Path) -> None:
                 for name in os.listdir(dir_fd):
                     if name.isdigit():
                         _remove_if_dead(dir_fd, name, directory)
+                _remove_orphan_filters(dir_fd, directory)
             finally:
                 os.close(dir_fd)
             _rmdir_if_empty(directory)

@@ -169,6 +169,76 @@ def test_filters_pass_only_matching_frames(channel):
         assert receiver.recv(QUIET) is None
 
 
+WANT_0X100 = [{"can_id": 0x100, "can_mask": 0x7FF, "extended": False}]
+
+
+def is_woken(bus: can.BusABC) -> bool:
+    """Whether anything reached the bus's socket within QUIET."""
+    return select.select([bus.fileno()], [], [], QUIET)[0] != []
+
+
+def test_a_filtered_member_is_not_even_woken_by_frames_its_filters_refuse(channel):
+    """As SocketCAN filters in the kernel: a frame no filter passes never reaches the socket."""
+    with can.Bus(interface="leanbus", channel=channel, can_filters=WANT_0X100) as receiver, \
+            can.Bus(interface="leanbus", channel=channel) as sender, \
+            can.Bus(interface="leanbus", channel=channel) as unfiltered:
+        sender.send(can.Message(arbitration_id=0x200, is_extended_id=False))
+        sender.send(can.Message(arbitration_id=0x100, is_extended_id=True))  # the filter wants standard
+        assert not is_woken(receiver)
+        assert [unfiltered.recv(TIMEOUT).arbitration_id for _ in range(2)] == [0x200, 0x100]
+        sender.send(can.Message(arbitration_id=0x100, is_extended_id=False))
+        assert receiver.recv(TIMEOUT).arbitration_id == 0x100
+
+
+def test_a_batch_reaches_a_filtered_member_if_one_frame_passes_and_only_that_one_comes_out(channel):
+    with can.Bus(interface="leanbus", channel=channel, can_filters=WANT_0X100) as receiver, \
+            can.Bus(interface="leanbus", channel=channel) as sender:
+        with sender.batch():
+            for arbitration_id in (0x200, 0x100, 0x300):
+                sender.send(can.Message(arbitration_id=arbitration_id, is_extended_id=False))
+        assert receiver.recv(TIMEOUT).arbitration_id == 0x100
+        assert receiver.recv(QUIET) is None
+
+
+def test_filters_set_and_cleared_later_reach_the_senders(channel):
+    with can.Bus(interface="leanbus", channel=channel) as receiver, \
+            can.Bus(interface="leanbus", channel=channel) as sender:
+        receiver.set_filters(WANT_0X100)
+        for attempt in range(1000):  # the sender re-lists the directory within a millisecond
+            sender.send(can.Message(arbitration_id=0x200, is_extended_id=False))
+            if not is_woken(receiver):
+                break
+            while receiver.recv(0) is None and is_woken(receiver):
+                pass  # drain the datagrams sent before it saw the filters (software-filtered)
+        assert attempt < 999
+        sender.send(can.Message(arbitration_id=0x100, is_extended_id=False))
+        assert receiver.recv(TIMEOUT).arbitration_id == 0x100
+        receiver.set_filters(None)
+        for attempt in range(1000):
+            sender.send(can.Message(arbitration_id=0x200, is_extended_id=False))
+            if receiver.recv(0.01) is not None:
+                break
+        assert attempt < 999
+
+
+def test_a_stale_filters_file_of_an_earlier_member_of_the_port_does_not_apply(channel):
+    with can.Bus(interface="leanbus", channel=channel) as receiver:
+        directory = leanbus.channel_directory(channel)
+        (directory / f"{receiver.port}.filters").write_text("1\n256 2047 0\n")  # inode 1: not its file
+        with can.Bus(interface="leanbus", channel=channel) as sender:
+            sender.send(can.Message(arbitration_id=0x200, is_extended_id=False))
+            assert receiver.recv(TIMEOUT).arbitration_id == 0x200
+
+
+def test_filtered_members_leave_no_file_however_they_end(bus_root, channel):
+    port = kill_a_member_of(channel, filters=WANT_0X100)
+    directory = leanbus.channel_directory(channel)
+    assert {port, f"{port}.filters"} <= set(os.listdir(directory))
+    with can.Bus(interface="leanbus", channel=channel, can_filters=WANT_0X100) as joiner:
+        assert set(os.listdir(directory)) == {str(joiner.port), f"{joiner.port}.filters"}  # the dead one swept
+    assert not bus_root.exists()
+
+
 def test_a_bus_neither_receives_nor_is_woken_by_its_own_frames(pair):
     bus1, bus2 = pair
     bus1.send(can.Message(arbitration_id=0x7, is_extended_id=False))
@@ -441,11 +511,11 @@ def test_a_receiver_survives_a_peer_that_shut_down(pair, channel):
         assert bus1.recv(TIMEOUT).arbitration_id == 0x2
 
 
-def kill_a_member_of(channel: str) -> str:
+def kill_a_member_of(channel: str, filters: list[dict] | None = None) -> str:
     """A process that joins `channel` and dies by SIGKILL, leaving its file: its port."""
     member = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
         import can, sys
-        bus = can.Bus(interface="leanbus", channel={channel!r})
+        bus = can.Bus(interface="leanbus", channel={channel!r}, can_filters={filters!r})
         print(bus.port, flush=True)
         sys.stdin.read()
     """)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env())
