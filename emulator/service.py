@@ -187,15 +187,17 @@ class EmulatorService:
     # ---- frames out ----------------------------------------------------------------
 
     def _publish(self, sample: PlantSample, received: float) -> None:
-        """Every node's answer to one SYNC: first the drives and sensors the control law waits
-        for, encoded and sent as one burst, then the evaluation frames (the truth) as another."""
+        """Every node's answer to one SYNC as one burst: first the drives and sensors the control
+        law waits for, then the evaluation frames (the truth). One burst, not two: on the lean
+        bus one datagram, so the controller wakes once per SYNC, not twice (a wake-up is the
+        dearest item of a cycle on a VM), for the price of encoding the truth first."""
         values = sample.values
-        control = [self._counts_frame(s.message, s.signal, values[s.quantity]) for s in self.config.sensors]
-        control += [self._drive_feedback_frame(d) for d in self.config.drives]
+        frames = [self._counts_frame(s.message, s.signal, values[s.quantity]) for s in self.config.sensors]
+        frames += [self._drive_feedback_frame(d) for d in self.config.drives]
+        frames += [self._counts_frame(t.message, t.signal, values[t.quantity]) for t in self.config.truth]
         first = self.clock()
-        self._send_burst(control)
+        self._send_burst(frames)
         self.timing.note(first - received, self.clock() - first)
-        self._send_burst([self._counts_frame(t.message, t.signal, values[t.quantity]) for t in self.config.truth])
 
     def _send_burst(self, frames: list[can.Message]) -> None:
         try:
@@ -259,12 +261,17 @@ class EmulatorService:
         """How long the next receive may block. Busy-polling (busy_poll_s > 0) does not block
         where a frame is due soon: an idle vCPU halts, and waking it costs tens of microseconds
         on the critical path. Realtime: from busy_poll_s before the next SYNC is due until it
-        comes; lockstep: for busy_poll_s after the last frame, as the next one follows at once."""
+        comes, and after it for up to busy_poll_s until every drive's command is in; lockstep:
+        for busy_poll_s after the last frame, as the next one follows at once."""
         if self.pacing is not Pacing.REALTIME:
             polling = self.busy_poll_s > 0 and self.clock() - self._last_frame_at < self.busy_poll_s
             return 0.0 if polling else 0.05
         if self.busy_poll_s > 0 and self._last_sync_wall is not None:
-            until_poll = self._last_sync_wall + self.config.period_s - self.busy_poll_s - self._wall_t()
+            now = self._wall_t()
+            awaiting_commands = len(self._commanded_since_sync) < len(self.config.drives)
+            if awaiting_commands and now - self._last_sync_wall < self.busy_poll_s:
+                return 0.0  # the commands follow the answers within the controller's compute
+            until_poll = self._last_sync_wall + self.config.period_s - self.busy_poll_s - now
             return min(max(until_poll, 0.0), self.config.period_s)
         return self.config.period_s  # wake at least once a period: the watchdog and heartbeats run
 
