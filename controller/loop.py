@@ -387,9 +387,14 @@ class ControlLoop:
         self._note_feedback(late)
 
     def _sleep_until(self, deadline: float) -> None:
+        """Sleep to the deadline; with busy-polling, sleep to busy_poll_s before it and spin
+        the rest: a sleeping vCPU halts, and its timer wake-up comes tens of microseconds late."""
+        spin_s = self.bus.busy_poll_s
         remaining = deadline - self.clock()
-        if remaining > 0:
-            self.sleep(remaining)
+        if remaining > spin_s:
+            self.sleep(remaining - spin_s)
+        while self.clock() < deadline and spin_s > 0:
+            pass
 
     def _note_feedback(self, feedback: CycleFeedback) -> None:
         for role, word in feedback.statuswords.items():
