@@ -47,10 +47,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def typical_values(message, raw: bool) -> dict[str, float]:
-    """A value for every signal a caller gives: 0.3 of the way up its DBC range, on its grid."""
-    values = {}
+    """A value for every signal a caller gives: 0.3 of the way up its DBC range, on its grid;
+    for a multiplexed message, the signals of its multiplexer's first value."""
+    selected = {sig.name: min(i for s in message.signals if s.multiplexer_signal == sig.name for i in s.multiplexer_ids)
+                for sig in message.signals if sig.is_multiplexer}
+    values: dict[str, float] = dict(selected)
     for sig in message.signals:
-        if sig.name in (COUNTER, CRC):
+        if sig.name in (COUNTER, CRC) or sig.name in selected:
+            continue
+        if sig.multiplexer_signal is not None and selected[sig.multiplexer_signal] not in sig.multiplexer_ids:
             continue
         low = sig.minimum if sig.minimum is not None else 0.0
         high = sig.maximum if sig.maximum is not None else 0.0

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -177,11 +178,21 @@ def floor_loop(bus_config: dict, period: float, seconds: float) -> dict:
                              cwd=ROOT)
     try:
         wait_for_ready(bus, child)
+        cpu_before, wall_before = (time.process_time(), process_cpu_s(child.pid)), time.monotonic()
         timing = control_side(bus, pattern, period, round(seconds / period))
+        wall = time.monotonic() - wall_before
+        cpu = {"controller side": (time.process_time() - cpu_before[0]) / wall,
+               "answering side": (process_cpu_s(child.pid) - cpu_before[1]) / wall}
     finally:
         bus.shutdown()
         child.wait(timeout=10)
-    return timing.figures()
+    return {**timing.figures(), "cpu_fraction": cpu}
+
+
+def process_cpu_s(pid: int) -> float:
+    """User and system CPU seconds a live process has used (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def bus_config_for(interface: str | None) -> dict:

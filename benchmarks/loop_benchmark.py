@@ -8,8 +8,10 @@ shared machine:
 - realtime: both daemons as OS processes, the step scenario for the same length, with the
   critical path's links from both daemons' reports (SYNC to first answer, the burst, the
   controller's last answer to commands; the emulator's SYNC to its first answer sent);
-- lockstep: the same run as fast as the two processes go, its real-time factor.
-The issue's targets (issue 11) are printed beside the figures as met or not.
+- lockstep: the same run as fast as the two processes go, its real-time factor;
+- both canrig runs again with both daemons' --busy-poll-us (default 400 us; 0 skips them).
+Each run gives the CPU it used, per process, as a fraction of one core (busy-polling buys its
+latency with that CPU). The issue's targets (issue 11) are printed beside the figures as met or not.
 
     canrig benchmark [--period 0.001] [--realtime-seconds 60] [--interface udp_multicast ...] [--json]
 """
@@ -25,11 +27,12 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Callable
 
-from benchmarks.floor_loop import bus_config_for, floor_loop
+from benchmarks.floor_loop import bus_config_for, floor_loop, process_cpu_s
 from canwire.bus import resolve_bus_config
 from canwire.stats import distribution
-from launcher.host import HostError, run_one_job
+from launcher.host import Daemons, HostError
 
 ROOT = Path(__file__).resolve().parent.parent
 RIG_DIR = ROOT / "rigs" / "fine_stage"
@@ -53,8 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
                              "signal holds (default %(default)s)")
     parser.add_argument("--lockstep-seconds", type=float, default=5.0, help="lockstep run, simulated s (default %(default)s)")
     parser.add_argument("--sleep-seconds", type=float, default=3.0, help="sleep-only loop, s (default %(default)s)")
-    parser.add_argument("--busy-poll-us", type=float, default=0.0,
-                        help="both daemons' --busy-poll-us (default: %(default)s, off)")
+    parser.add_argument("--busy-poll-us", type=float, default=400.0,
+                        help="canrig is measured again with both daemons' --busy-poll-us this long "
+                             "(default: %(default)s; 0: only without busy-polling)")
     parser.add_argument("--interface", action="append", help="transport(s) to measure (default: canrig's default and udp_multicast)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     parser.add_argument("--output", help="also write the JSON here")
@@ -79,24 +83,48 @@ def sleep_floor(period: float, seconds: float) -> dict | None:
     return distribution(lateness)
 
 
-def run_pair(bus_config: dict, pacing: str, args: argparse.Namespace, duration: float, workdir: Path) -> tuple[dict, dict]:
+def run_pair(bus_config: dict, pacing: str, args: argparse.Namespace, duration: float, workdir: Path,
+             busy_poll_us: float) -> tuple[dict, dict, dict]:
     """Emulator and controller daemons on `bus_config`, the step job for `duration`; the job's
-    results and the emulator's report."""
-    stem = f"{bus_config['interface']}_{pacing}"
+    results, the emulator's report, and each daemon's CPU over the job (fraction of a core)."""
+    stem = f"{bus_config['interface']}_{pacing}_poll{busy_poll_us:g}"
     common = ["--pacing", pacing, "--period", str(args.period)]
-    poll = ["--busy-poll-us", str(args.busy_poll_us)] if args.busy_poll_us else []
+    poll = ["--busy-poll-us", str(busy_poll_us)] if busy_poll_us else []
     emulator_config, controller_config = TIMING_CONFIGS[pacing]
     emulator_json = workdir / f"emulator_{stem}.json"
     emulator_args = ["--config", str(emulator_config), *common, *poll, "--results", str(emulator_json)]
+    daemons = Daemons(workdir, stem, emulator_args, controller_config, [*common, *poll], bus_flags(bus_config))
     try:
-        results, _ = run_one_job(workdir, stem, emulator_args, controller_config, [*common, *poll], bus_flags(bus_config),
-                                 "step", 120 + 30 * duration, duration=duration)
+        with daemons as host:
+            host.wait_ready()
+            processes = {"controller": daemons.controller, "emulator": daemons.emulator}
+            samples: list[tuple[float, dict[str, float]]] = []  # (clock, CPU s) at each status while running
+
+            def sample_while_running(status) -> None:
+                if status.job_counter == counter and status.state == "running":
+                    samples.append((time.monotonic(), {n: process_cpu_s(p.pid) for n, p in processes.items()}))
+
+            counter = host.send("step", duration=duration)
+            status = host.wait(lambda s: s.job_counter == counter and s.state in ("done", "fault"),
+                               120 + 30 * duration, f"ending job {counter}", sample_while_running)
     except HostError as exc:
         raise RuntimeError(f"{stem}: {exc}") from None
-    return results, json.loads(emulator_json.read_text())
+    if status.state != "done":
+        raise RuntimeError(f"{stem}: the job ended in {status.state} ({status.error}); see {workdir}")
+    results = json.loads((daemons.job_folder(status.job_counter, "step") / "results.json").read_text())
+    return results, json.loads(emulator_json.read_text()), cpu_while_running(samples)
 
 
-def realtime_figures(results: dict, emulator: dict) -> dict:
+def cpu_while_running(samples: list[tuple[float, dict[str, float]]]) -> dict[str, float | None]:
+    """Each process's CPU from the job's first running status to its last (a status period
+    apart at best), as a fraction of one core."""
+    if len(samples) < 2 or samples[-1][0] <= samples[0][0]:
+        return {"controller": None, "emulator": None}
+    (t0, first), (t1, last) = samples[0], samples[-1]
+    return {name: (last[name] - first[name]) / (t1 - t0) for name in first}
+
+
+def realtime_figures(results: dict, emulator: dict, cpu: dict) -> dict:
     cycle = results["cycle_time"]
     percent = 100.0 / (cycle["cycles"] or 1)
     links = emulator.get("links", {})
@@ -116,13 +144,14 @@ def realtime_figures(results: dict, emulator: dict) -> dict:
         },
         "emulator_early_syncs": links.get("early_syncs"),
         "command_delay_after_sync_s": emulator.get("command_delay_after_sync_s"),
+        "cpu_fraction": cpu,
     }
 
 
-def lockstep_figures(results: dict) -> dict:
+def lockstep_figures(results: dict, _emulator: dict, cpu: dict) -> dict:
     cycle = results["cycle_time"]
     return {"outcome": results["outcome"], "reason": results["reason"], "cycles": cycle["cycles"],
-            "real_time_factor": cycle["real_time_factor"], "wall_per_cycle_s": cycle["busy_s"]}
+            "real_time_factor": cycle["real_time_factor"], "wall_per_cycle_s": cycle["busy_s"], "cpu_fraction": cpu}
 
 
 def verdicts(floor: dict, realtime: dict, lockstep: dict) -> dict[str, bool | None]:
@@ -154,12 +183,19 @@ def measure_transport(interface: str | None, args: argparse.Namespace, workdir: 
     name = resolve_bus_config(interface)["interface"]
     print(f"canrig benchmark: {name}: floor loop, {args.realtime_seconds:g} s", file=sys.stderr, flush=True)
     floor = floor_loop(bus_config_for(interface), args.period, args.realtime_seconds)
-    print(f"canrig benchmark: {name}: realtime run, {args.realtime_seconds:g} s", file=sys.stderr, flush=True)
-    realtime = realtime_figures(*run_pair(bus_config_for(interface), "realtime", args, args.realtime_seconds, workdir))
-    print(f"canrig benchmark: {name}: lockstep run, {args.lockstep_seconds:g} simulated s", file=sys.stderr, flush=True)
-    lockstep = lockstep_figures(run_pair(bus_config_for(interface), "lockstep", args, args.lockstep_seconds, workdir)[0])
-    return {"interface": name, "floor": floor, "realtime": realtime, "lockstep": lockstep,
-            "targets": verdicts(floor, realtime, lockstep)}
+    runs = {}
+    for poll_us in [0.0] + ([args.busy_poll_us] if args.busy_poll_us else []):
+        label = f"canrig, busy-poll {poll_us:g} us" if poll_us else "canrig"
+        print(f"canrig benchmark: {name}: {label}: realtime run, {args.realtime_seconds:g} s", file=sys.stderr, flush=True)
+        realtime = realtime_figures(*run_pair(bus_config_for(interface), "realtime", args, args.realtime_seconds,
+                                              workdir, poll_us))
+        print(f"canrig benchmark: {name}: {label}: lockstep run, {args.lockstep_seconds:g} simulated s",
+              file=sys.stderr, flush=True)
+        lockstep = lockstep_figures(*run_pair(bus_config_for(interface), "lockstep", args, args.lockstep_seconds,
+                                              workdir, poll_us))
+        runs[label] = {"busy_poll_us": poll_us, "realtime": realtime, "lockstep": lockstep,
+                       "targets": verdicts(floor, realtime, lockstep)}
+    return {"interface": name, "floor": floor, "canrig": runs}
 
 
 def benchmark(args: argparse.Namespace) -> dict:
@@ -192,24 +228,36 @@ def pct(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.2f} %"
 
 
+def cpu_text(cpu: dict) -> str:
+    return " / ".join("n/a" if value is None else f"{100 * value:.0f}" for value in cpu.values()) + " %"
+
+
 def transport_table(t: dict) -> list[str]:
-    floor, rt, ls = t["floor"], t["realtime"], t["lockstep"]
-    rows = [
-        f"{t['interface']}: realtime {rt['cycles']} cycles, {rt['outcome']}"
-        + (f" ({rt['reason']})" if rt["outcome"] != "completed" else ""),
-        f"  {'':<44} {'floor':>18}   {'canrig':>18}",
-        f"  {'deadline misses':<44} {pct(floor['deadline_miss_percent']):>18}   {pct(rt['deadline_miss_percent']):>18}",
-        f"  {'incomplete-feedback cycles':<44} {pct(floor['incomplete_feedback_percent']):>18}   {pct(rt['incomplete_feedback_percent']):>18}",
-        f"  {'SYNC lateness p50 / p99':<44} {p50_p99(floor['sync_lateness_s']):>18}   {p50_p99(rt['sync_lateness_s']):>18}",
-        f"  {'busy: SYNC sent to commands sent p50 / p99':<44} {p50_p99(floor['busy_s']):>18}   {p50_p99(rt['busy_s']):>18}",
-        "  critical path, per cycle p50 / p99:",
-    ]
-    rows += [f"    {name:<42} {'':>18}   {p50_p99(d):>18}" for name, d in rt["links"].items()]
-    rows.append(f"  lockstep: {ls['cycles']} cycles, {ls['outcome']}, real-time factor "
-                + ("n/a" if ls["real_time_factor"] is None else f"{ls['real_time_factor']:.2f}")
-                + f", wall per cycle {p50_p99(ls['wall_per_cycle_s'])}")
-    rows.append("  targets (issue 11): " + "; ".join(
-        f"{name}: {'met' if ok else 'NOT met' if ok is not None else 'n/a'}" for name, ok in t["targets"].items()))
+    floor, runs = t["floor"], list(t["canrig"].items())
+
+    def row(name: str, floor_cell: str, cell: Callable[[dict], str]) -> str:
+        return f"  {name:<44} {floor_cell:>18}" + "".join(f"   {cell(run):>24}" for _, run in runs)
+
+    rows = [f"{t['interface']}: " + "; ".join(
+        f"{label}: realtime {run['realtime']['cycles']} cycles, {run['realtime']['outcome']}" for label, run in runs)]
+    rows.append(f"  {'':<44} {'floor':>18}" + "".join(f"   {label:>24}" for label, _ in runs))
+    rows.append(row("deadline misses", pct(floor["deadline_miss_percent"]), lambda r: pct(r["realtime"]["deadline_miss_percent"])))
+    rows.append(row("incomplete-feedback cycles", pct(floor["incomplete_feedback_percent"]),
+                    lambda r: pct(r["realtime"]["incomplete_feedback_percent"])))
+    rows.append(row("SYNC lateness p50 / p99", p50_p99(floor["sync_lateness_s"]), lambda r: p50_p99(r["realtime"]["sync_lateness_s"])))
+    rows.append(row("busy: SYNC sent to commands sent p50 / p99", p50_p99(floor["busy_s"]), lambda r: p50_p99(r["realtime"]["busy_s"])))
+    rows.append(row("CPU, % of a core: controller / emulator side", cpu_text(floor["cpu_fraction"]),
+                    lambda r: cpu_text(r["realtime"]["cpu_fraction"])))
+    rows.append("  critical path, per cycle p50 / p99:")
+    for name in runs[0][1]["realtime"]["links"]:
+        rows.append(f"    {name:<42} {'':>18}" + "".join(f"   {p50_p99(run['realtime']['links'][name]):>24}" for _, run in runs))
+    rows.append(row("lockstep: real-time factor", "", lambda r: "n/a" if r["lockstep"]["real_time_factor"] is None
+                    else f"{r['lockstep']['real_time_factor']:.2f}"))
+    rows.append(row("lockstep: wall per cycle p50 / p99", "", lambda r: p50_p99(r["lockstep"]["wall_per_cycle_s"])))
+    rows.append(row("lockstep: CPU, % of a core: controller / emulator", "", lambda r: cpu_text(r["lockstep"]["cpu_fraction"])))
+    for label, run in runs:
+        rows.append(f"  targets (issue 11), {label}: " + "; ".join(
+            f"{name}: {'met' if ok else 'NOT met' if ok is not None else 'n/a'}" for name, ok in run["targets"].items()))
     return rows
 
 
