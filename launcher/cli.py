@@ -57,7 +57,13 @@ def dispatch(entries: dict[str, Command], argv: list[str], prefix: str, title: s
         print(f"{prefix}: error: unknown command {name!r}; choose from {', '.join(entries)}", file=sys.stderr)
         return 2
     main: Callable[[list[str]], int] = getattr(importlib.import_module(entries[name].module), "main")
-    return main(rest)
+    from launcher.host import BadRequest  # a job's parameters checked against its request frame
+
+    try:
+        return main(rest)
+    except BadRequest as exc:  # a bad argument, as argparse would report it: one line, status 2
+        print(f"{prefix} {name}: error: {exc}", file=sys.stderr)
+        return 2
 
 
 def run_job(argv: list[str]) -> int:

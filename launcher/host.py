@@ -9,6 +9,7 @@ its request counter: the one after the counter the status answers.
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -35,6 +36,10 @@ REFUSALS = ("unknown_job", "parameter_out_of_range", "busy", "not_ready", "bad_f
 
 class HostError(RuntimeError):
     pass
+
+
+class BadRequest(ValueError):
+    """A job or a parameter value the request frame cannot carry: refused before anything starts."""
 
 
 class Refused(HostError):
@@ -130,25 +135,43 @@ class Host:
 
     def encode(self, job: str, counter: int, **parameters: Any) -> can.Message:
         """The request frame as cansend would put it: cantools-encoded, CRC over the frame with the CRC zeroed."""
-        job_signal = self.request.get_signal_by_name(self.job_signal)
-        codes = {str(name): int(code) for code, name in job_signal.choices.items()}
-        signals: dict[str, Any] = {self.job_signal: codes[job] if job in codes else int(job),
-                                   self.counter_signal: counter, self.crc_signal: 0}
-        mapping = self.parameters.get(job, {})
-        for key, value in parameters.items():
-            if key not in mapping:
-                continue  # a parameter this rig's job does not have (one launcher serves every rig)
-            name = mapping[key]
-            sig = self.request.get_signal_by_name(name)
-            if isinstance(value, str):
-                value = next(int(code) for code, label in sig.choices.items() if str(label) == value)
-            signals[name] = value
-        for key, name in mapping.items():
-            signals.setdefault(name, 0)
+        signals: dict[str, Any] = {**self.request_signals(job, **parameters), self.counter_signal: counter,
+                                   self.crc_signal: 0}
         data = self.request.encode(signals, strict=False)
         signals[self.crc_signal] = crc8_sae_j1850(data)
         data = self.request.encode(signals, strict=False)
         return can.Message(arbitration_id=self.request.frame_id, is_extended_id=self.request.is_extended_frame, data=data)
+
+    def request_signals(self, job: str, **parameters: Any) -> dict[str, Any]:
+        """The request's job code and parameter signals; BadRequest, naming the parameter and
+        what the signal carries, for a job or a value the frame cannot hold."""
+        job_signal = self.request.get_signal_by_name(self.job_signal)
+        codes = {str(name): int(code) for code, name in job_signal.choices.items()}
+        if job not in codes:
+            raise BadRequest(f"job {job!r} is not in {self.request.name}.{self.job_signal} (one of {', '.join(codes)})")
+        signals: dict[str, Any] = {self.job_signal: codes[job]}
+        mapping = self.parameters.get(job, {})
+        for key, value in parameters.items():
+            if key not in mapping:
+                continue  # a parameter this rig's job does not have (one launcher serves every rig)
+            signals[mapping[key]] = self._parameter_value(job, key, mapping[key], value)
+        for name in mapping.values():
+            signals.setdefault(name, 0)
+        return signals
+
+    def _parameter_value(self, job: str, key: str, name: str, value: Any) -> Any:
+        sig = self.request.get_signal_by_name(name)
+        if isinstance(value, str):
+            labels = {str(label): int(code) for code, label in (sig.choices or {}).items()}
+            if value not in labels:
+                raise BadRequest(f"{job}: {key} = {value!r} is not one of {', '.join(labels)}")
+            return labels[value]
+        low, high = sig.minimum, sig.maximum
+        if not math.isfinite(value) or (low is not None and value < low) or (high is not None and value > high):
+            unit = f" {sig.unit}" if sig.unit else ""
+            raise BadRequest(f"{job}: {key} = {value:g}{unit} is outside what {self.request.name}.{name} "
+                             f"carries, [{_bound(low, '-inf')}, {_bound(high, 'inf')}]{unit}")
+        return value
 
     def run(self, job: str, timeout_s: float, **parameters: Any) -> Status:
         """Request a job and wait for its end (done or fault), with progress lines; a refusal raises Refused."""
@@ -185,6 +208,10 @@ class Host:
 
 
 # ---- the two daemons as processes ---------------------------------------------------------
+
+
+def _bound(value: float | None, unbounded: str) -> str:
+    return unbounded if value is None else f"{value:g}"
 
 
 def bus_arguments(interface: str = LEAN_INTERFACE, channel: str | None = None) -> list[str]:
@@ -278,6 +305,7 @@ def run_one_job(out: Path, tag: str, emulator_args: list[str], controller_config
     """A fresh pair of daemons, one job, its results (results.json of its folder) and its final status."""
     import json
 
+    Host(controller_config, bus=None).request_signals(job, **parameters)  # a bad request fails before anything starts
     daemons = Daemons(out, tag, emulator_args, controller_config, controller_args, bus_args)
     with daemons as host:
         status = host.run(job, timeout_s, **parameters)

@@ -53,3 +53,15 @@ def test_rigs_lists_the_rigs_of_both_sides():
     assert all("emulator and controller" in line for line in lines)
     jobs = [line.split()[1] for line in done.stdout.splitlines() if line.startswith("  job ")]
     assert jobs == ["step", "move", "identify", "reset", "circle", "move", "friction_id", "identify", "reset"]
+
+
+@pytest.mark.parametrize("args, named", [
+    (["run", "step", "--duration", "60", "--L-fx", "0.0"], "duration = 60 s is outside what CTRL_JobRequest.StepDuration carries, [0, 25.5] s"),
+    (["run", "step", "--amplitude", "0.01", "--L-fx", "0.0"], "amplitude = 0.01 m is outside"),
+    (["run", "step", "--L-fx", "nan"], "L_fx = nan m is outside"),
+])
+def test_a_job_parameter_its_request_frame_cannot_carry_is_one_line_and_status_2(tmp_path, args, named):
+    done = canrig(*args, "--out", str(tmp_path / "out"))
+    assert done.returncode == 2, done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and named in done.stderr, done.stderr
+    assert not list((tmp_path / "out").glob("*.log"))  # refused before any daemon started
