@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import json
 import statistics
 import sys
 import time
@@ -30,6 +29,7 @@ if str(ROOT) not in sys.path:
 import can  # noqa: E402
 
 from canwire.codec import BusCodec, Rx, load_dbc  # noqa: E402
+from benchmarks.output import emit  # noqa: E402
 
 DBC_PATH = ROOT / "dbc" / "fine_stage.dbc"
 COUNTER, CRC = "AliveCounter", "CRC"
@@ -143,12 +143,7 @@ def print_table(result: dict) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    result = run(args.rounds, args.batch, args.dbc)
-    if args.json:
-        print(json.dumps(result, indent=2))
-    else:
-        print_table(result)
-    return 0
+    return emit(run(args.rounds, args.batch, args.dbc), args.json, print_table)
 
 
 if __name__ == "__main__":

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import json
 import statistics
 import sys
 import time
@@ -28,7 +27,9 @@ import controller.loop  # noqa: E402,F401  (what a controller process has loaded
 import emulator.service  # noqa: E402,F401  (what an emulator process has loaded)
 from canwire.codec import BusCodec  # noqa: E402
 from canwire.gc_quiet import quiet_gc  # noqa: E402
-from physics_benchmark import LockstepDriver  # noqa: E402
+from benchmarks.output import emit  # noqa: E402
+from benchmarks.physics_benchmark import LockstepDriver  # noqa: E402
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gc_benchmark", description=__doc__.splitlines()[0])
@@ -135,12 +136,7 @@ def print_table(result: dict) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    result = run(args.periods)
-    if args.json:
-        print(json.dumps(result, indent=2))
-    else:
-        print_table(result)
-    return 0
+    return emit(run(args.periods), args.json, print_table)
 
 
 if __name__ == "__main__":

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import json
 import math
 import statistics
 import sys
@@ -33,6 +32,7 @@ if str(ROOT) not in sys.path:
 
 from emulator.config import load_emulator_config  # noqa: E402
 from emulator.rigs import RIGS  # noqa: E402
+from benchmarks.output import emit  # noqa: E402
 
 ENABLE_SEQUENCE = (0x06, 0x07, 0x0F)  # CiA 402: shutdown, switch on, enable operation
 # A setpoint each period: a fraction of the drive's limit, moving (sine) so the plant works.
@@ -129,12 +129,7 @@ def print_table(result: dict) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    result = run(args.rounds, args.batch, args.rigs)
-    if args.json:
-        print(json.dumps(result, indent=2))
-    else:
-        print_table(result)
-    return 0
+    return emit(run(args.rounds, args.batch, args.rigs), args.json, print_table)
 
 
 if __name__ == "__main__":

@@ -19,7 +19,8 @@ from canwire.pacing import Pacing
 from controller.bus_io import ControllerBus
 from controller.config import BusMap
 from controller.identification.config import ExcitationPlan
-from controller.identification.run import Identified
+from controller.identification.report import verdict
+from controller.identification.run import IdentificationFailed, Identified
 from controller.loop import Law, Reference, RunResult
 
 StopRequested = Callable[[], bool]
@@ -133,6 +134,28 @@ class Job:
     # refuses the request. Its result is the context's `prepared`.
     prepare: Callable[[BusMap, dict[str, Any]], Any] | None = None
     resets_faults: bool = False  # `reset`: the one job taken in fault
+
+
+def identification_plan(ctx: JobContext) -> tuple[BusMap, ExcitationPlan, argparse.Namespace]:
+    """The identify job's config, plan and arguments (the daemon's --identification), or JobFailed."""
+    if ctx.identification is None:
+        raise JobFailed("job_failed", "no identification config: start the daemon with --identification")
+    return ctx.identification
+
+
+def run_identification_job(ctx: JobContext, identification: Identification, plan: ExcitationPlan,
+                           cycles: int) -> JobOutcome:
+    """Every rig's identify job once it has its plan: the experiments through the bus (`cycles`
+    of them, for the progress), the report in the job's folder, the drives enabled again after."""
+    config, _, args = identification_plan(ctx)
+    ctx.expect_cycles(cycles)
+    try:
+        identified = identification.run(config, plan, ctx.bus, ctx.pacing, ctx.should_stop)
+    except IdentificationFailed as exc:
+        raise JobFailed(exc.outcome.value, str(exc)) from None
+    report = identification.write(argparse.Namespace(**{**vars(args), "out": str(ctx.out)}), config, plan,
+                                  ctx.pacing, identified, ctx.bus)
+    return JobOutcome(report["passed"], verdict(report), report, reenable=True)
 
 
 def _reset(_context: "JobContext", _parameters: dict[str, Any]) -> JobOutcome:

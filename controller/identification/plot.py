@@ -19,6 +19,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from controller.fidelity import FidelityCase, Tolerance
+from controller.figures import save_figure
 from controller.identification.report import mag_db, pair_name
 
 DENSE_POINTS = 400
@@ -123,7 +124,7 @@ def plot_bode(
         ax.set_xlabel("frequency [Hz]")
     fig.suptitle(title)
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
     return fig
 
 
@@ -163,12 +164,7 @@ def plot_fig13(
         ax.set_xlim(dense[0], dense[-1])
     fig.suptitle(f"g21 = {out}/{inp} for each virtual actuation point L_fx (paper 000, Fig. 13)")
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
     return fig
 
 
-def _save(fig: Figure, path: str | Path | None) -> None:
-    if path is None:
-        return
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)

@@ -9,16 +9,13 @@ PIDs hold its final reference; before the first, the step scenario's PIDs hold t
 
 from __future__ import annotations
 
-import argparse
 import copy
 from dataclasses import replace
 from typing import Any
 
-from controller.identification.report import verdict
-from controller.identification.run import IdentificationFailed
 from controller.loop import Trace
 from controller.results import common_results, write_trace_csv
-from controller.rig import RESET, ContinuedLaw, Job, JobContext, JobFailed, JobOutcome, Parameter
+from controller.rig import RESET, ContinuedLaw, Job, JobContext, JobOutcome, Parameter, identification_plan, run_identification_job
 from controller.rigs.fine_stage.config import DECOUPLING_MODES, ControllerConfig, load_controller_config
 from controller.rigs.fine_stage.identification import IDENTIFICATION, stabiliser
 from controller.rigs.fine_stage.law import FineStageLaw, build_decoupler, build_fine_stage_law
@@ -181,21 +178,13 @@ def _s(value: float | None) -> str:
 
 
 def _identify(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
-    if ctx.identification is None:
-        raise JobFailed("job_failed", "no identification config: start the daemon with --identification")
-    config, plan, args = ctx.identification
+    config, plan, _ = identification_plan(ctx)
     if p["points"] == "this_L_fx":
         plan = replace(plan, L_fx=(p["L_fx"],))
     if p["loop"] != "config":
         plan = replace(plan, closed_loop=p["loop"] == "closed_loop")
-    ctx.expect_cycles(round(len(plan.L_fx) * 2 * plan.experiment_s / config.timing.period_s))
-    try:
-        identified = IDENTIFICATION.run(config, plan, ctx.bus, ctx.pacing, ctx.should_stop)
-    except IdentificationFailed as exc:
-        raise JobFailed(exc.outcome.value, str(exc)) from None
-    report = IDENTIFICATION.write(argparse.Namespace(**{**vars(args), "out": str(ctx.out)}), config, plan, ctx.pacing,
-                                  identified, ctx.bus)
-    return JobOutcome(report["passed"], verdict(report), report, reenable=True)
+    return run_identification_job(ctx, IDENTIFICATION, plan,
+                                  round(len(plan.L_fx) * 2 * plan.experiment_s / config.timing.period_s))
 
 
 def _check_identify(config: ControllerConfig, p: dict[str, Any]) -> str | None:

@@ -10,17 +10,14 @@ last job's law holds its final reference; before the first, the servo holds the 
 
 from __future__ import annotations
 
-import argparse
 import copy
 import math
 from dataclasses import asdict, replace
 from typing import Any
 
-from controller.identification.report import verdict
-from controller.identification.run import IdentificationFailed
 from controller.loop import Trace
 from controller.results import write_trace_csv
-from controller.rig import RESET, Job, JobContext, JobFailed, JobOutcome, Parameter
+from controller.rig import RESET, Job, JobContext, JobFailed, JobOutcome, Parameter, identification_plan, run_identification_job
 from canwire.config import load_toml
 from controller.laws.cross_coupling import CrossCouplingGains
 from controller.rigs.xy_table.config import XYControllerConfig, load_xy_controller_config
@@ -156,17 +153,8 @@ def _friction_id(ctx: JobContext, _p: dict[str, Any]) -> JobOutcome:
 
 
 def _identify(ctx: JobContext, _p: dict[str, Any]) -> JobOutcome:
-    if ctx.identification is None:
-        raise JobFailed("job_failed", "no identification config: start the daemon with --identification")
-    config, plan, args = ctx.identification
-    ctx.expect_cycles(round(2 * plan.experiment_s / config.timing.period_s))
-    try:
-        identified = IDENTIFICATION.run(config, plan, ctx.bus, ctx.pacing, ctx.should_stop)
-    except IdentificationFailed as exc:
-        raise JobFailed(exc.outcome.value, str(exc)) from None
-    report = IDENTIFICATION.write(argparse.Namespace(**{**vars(args), "out": str(ctx.out)}), config, plan, ctx.pacing,
-                                  identified, ctx.bus)
-    return JobOutcome(report["passed"], verdict(report), report, reenable=True)
+    config, plan, _ = identification_plan(ctx)
+    return run_identification_job(ctx, IDENTIFICATION, plan, round(2 * plan.experiment_s / config.timing.period_s))
 
 
 _DURATION = Parameter("duration", "s", 0.0, MAX_DURATION_S)

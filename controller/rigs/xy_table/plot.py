@@ -19,6 +19,8 @@ from typing import Mapping
 import numpy as np
 from matplotlib.figure import Figure
 
+from controller.figures import save_figure
+
 QUADRANTS_DEG = (0, 90, 180, 270, 360)
 UM, MM_S = 1e6, 1e3
 # One colour per module combination, the same in every panel and figure.
@@ -101,7 +103,7 @@ def plot_contour_error(results: Mapping, path: str | Path | None = None) -> Figu
     ax.set_title(f"{run_label(results['design'])}: {_metrics_text(results)}", fontsize=9, pad=14)
     fig.suptitle(f"XY table, {_scenario_text(results)}")
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
     return fig
 
 
@@ -140,7 +142,7 @@ def plot_contour_table(runs: Mapping[Key, Mapping], path: str | Path | None = No
                 ax.set_xlabel("reference angle on the circle [deg]")
     fig.suptitle(f"XY table, {_scenario_text(servo)}: contour error of every configuration of the table")
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
     return fig
 
 
@@ -196,15 +198,8 @@ def plot_friction_id(results: Mapping, path: str | Path | None = None) -> Figure
     fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, frameon=False)
     fig.suptitle("XY table friction identification through the bus: v = K (u - F_c) per direction")
     fig.tight_layout(rect=(0, 0.09, 1, 1))
-    _save(fig, path)
+    save_figure(fig, path)
     return fig
-
-
-def _save(fig: Figure, path: str | Path | None) -> None:
-    if path is None:
-        return
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
 
 
 def _factor(text: str) -> float | None:
