@@ -424,6 +424,19 @@ def require_signal(db: cantools.database.can.Database, message: str, signal: str
         raise ValueError(f"message {message!r} in the DBC has no signal {signal!r}")
 
 
+def require_e2e(db: cantools.database.can.Database, messages: Iterable[str], counter_signal: str,
+                crc_signal: str) -> None:
+    """Fail with one line if one of `messages` lacks the alive counter or the CRC: the codec
+    would take such a message unprotected, so E2E must never be silently off (EMCY, which
+    CANopen sends unprotected and event-driven, is the callers' one exception)."""
+    for name in messages:
+        names = {s.name for s in message_by_name(db, name).signals}
+        missing = [signal for signal in (counter_signal, crc_signal) if signal not in names]
+        if missing:
+            raise ValueError(f"message {name!r} in the DBC has no {' and no '.join(repr(m) for m in missing)} "
+                             f"signal ([e2e]): its frames would travel without E2E protection")
+
+
 def load_dbc(path: str) -> cantools.database.can.Database:
     """The DBC at `path` (strict: overlapping signals are an error)."""
     try:

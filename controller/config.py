@@ -9,7 +9,7 @@ from typing import Any, Protocol
 
 import cantools
 
-from canwire.codec import message_by_name, require_signal
+from canwire.codec import message_by_name, require_e2e, require_signal
 from canwire.config import ConfigError, Section, dbc_named_by
 from controller.supervision import SupervisionMap, load_supervision
 
@@ -154,6 +154,9 @@ def check_bus_map_against_dbc(config: BusMap, top: Section, limits: dict[str, fl
     try:
         for name in config.rx_messages() + config.tx_messages():
             message_by_name(db, name)
+        emcy = {d.emcy_message for d in config.drives.values()}
+        require_e2e(db, [m for m in config.rx_messages() + config.tx_messages() if m not in emcy],
+                    config.counter_signal, config.crc_signal)
         for d in config.drives.values():
             require_signal(db, d.command_message, d.controlword_signal)
             require_signal(db, d.command_message, d.setpoint_signal)

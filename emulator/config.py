@@ -8,7 +8,7 @@ from typing import Any
 
 import cantools
 
-from canwire.codec import message_by_name, require_signal
+from canwire.codec import message_by_name, require_e2e, require_signal
 from canwire.config import ConfigError, Section, dbc_named_by, load_toml
 from emulator.rig import RigKind
 from emulator.rigs import RIGS
@@ -157,6 +157,9 @@ def _check_against_dbc(config: EmulatorConfig, top: Section) -> None:
     try:
         for name in config.rx_messages() + config.tx_messages():
             message_by_name(db, name)
+        emcy = {d.emcy_message for d in config.drives}
+        require_e2e(db, [m for m in config.rx_messages() + config.tx_messages() if m not in emcy],
+                    config.counter_signal, config.crc_signal)
         for d in config.drives:
             require_signal(db, d.command_message, d.controlword_signal)
             require_signal(db, d.command_message, d.setpoint_signal)

@@ -110,6 +110,14 @@ CASES = [
     # substeps below the floor
     ("emulator", "emulator.toml", r"^substeps_per_period = .*$", "substeps_per_period = 9", ["timing.substeps_per_period", "10", "9"]),
     ("emulator", "emulator.toml", r"^substeps_per_period = .*$", "substeps_per_period = 0", ["timing.substeps_per_period"]),
+    # a cyclic message without its E2E signals (issue 15: E2E must never be silently off)
+    ("emulator", "fine_stage.dbc", r"^(BO_ 385 VCM1_Feedback: 6 VCM1\n(?: SG_ .*\n){3}) SG_ CRC :", r"\1 SG_ Checksum :",
+     ["VCM1_Feedback", "'CRC'", "E2E"]),
+    ("controller", "fine_stage.dbc", r"^(BO_ 385 VCM1_Feedback: 6 VCM1\n(?: SG_ .*\n){3}) SG_ CRC :", r"\1 SG_ Checksum :",
+     ["VCM1_Feedback", "'CRC'", "E2E"]),
+    ("emulator", "fine_stage.dbc", r"^(BO_ 128 SYNC: 2 CTRL\n) SG_ AliveCounter :", r"\1 SG_ Alive :", ["SYNC", "'AliveCounter'", "E2E"]),
+    ("controller", "fine_stage.dbc", r"^(BO_ 513 VCM1_Command: 6 CTRL\n(?: SG_ .*\n){2}) SG_ AliveCounter :", r"\1 SG_ Alive :",
+     ["VCM1_Command", "'AliveCounter'", "E2E"]),
     # a DBC that does not parse
     ("emulator", "fine_stage.dbc", r"^BO_ 513 VCM1_Command: 6 CTRL$", "BO_ 513 VCM1_Command 6 CTRL", ["dbc", "does not parse"]),
     ("controller", "fine_stage.dbc", r"^BO_ 513 VCM1_Command: 6 CTRL$", "BO_ 513 VCM1_Command 6 CTRL", ["dbc", "does not parse"]),
