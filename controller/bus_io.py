@@ -25,7 +25,7 @@ class CycleFeedback:
     statuswords: dict[str, int] = field(default_factory=dict)
     sensors: dict[str, float] = field(default_factory=dict)
     evaluation: dict[str, float] = field(default_factory=dict)
-    emergencies: list[tuple[str, int, int]] = field(default_factory=list)  # (role, code, register)
+    emergencies: list[tuple[str, int, int]] = field(default_factory=list)  # every EMCY: (role, code, register)
     first_at: float | None = None  # clock when the cycle's first frame arrived
     complete_at: float | None = None  # clock when every drive and sensor had answered
 
@@ -187,8 +187,12 @@ class ControllerBus:
         code, register = self.config.emcy_code_signal, self.config.emcy_register_signal
 
         def handle(feedback: CycleFeedback, rx: Rx) -> None:
-            feedback.emergencies.append((role, int(rx.signals[code]), int(rx.signals[register])))
-            log.warning("EMCY from %s: code 0x%04x register 0x%02x", role, rx.signals[code], rx.signals[register])
+            error_code = int(rx.signals[code])
+            feedback.emergencies.append((role, error_code, int(rx.signals[register])))
+            if error_code == 0:  # CiA 301 "error reset / no error": the end of an emergency, not one
+                log.info("EMCY from %s: error reset", role)
+            else:
+                log.warning("EMCY from %s: code 0x%04x register 0x%02x", role, error_code, rx.signals[register])
 
         return handle
 

@@ -19,11 +19,21 @@ def common_results(config: BusMap, pacing: Pacing, run: RunResult, bus: Controll
         "reason": run.reason,
         "cycle_time": _cycle_time(config, pacing, run),
         "frames": bus.codec.stats.as_dict(),
-        "emergencies": [
-            {"drive": role, "error_code": f"0x{code:04x}", "error_register": f"0x{reg:02x}"}
-            for role, code, reg in run.emergencies
-        ],
+        **emcy_report(run.emergencies),
         "bus_load": _bus_load(config, run, bus),
+    }
+
+
+EMCY_NO_ERROR = 0x0000  # CiA 301: the EMCY a node sends when its error is reset ("no error")
+
+
+def emcy_report(emcy_frames: list[tuple[str, int, int]]) -> dict:
+    """The run's EMCY frames (drive, code, register) as the results give them: the emergencies,
+    and apart from them the error resets (code 0x0000), which report that an error is gone."""
+    return {
+        "emergencies": [{"drive": role, "error_code": f"0x{code:04x}", "error_register": f"0x{reg:02x}"}
+                        for role, code, reg in emcy_frames if code != EMCY_NO_ERROR],
+        "error_resets": [role for role, code, _ in emcy_frames if code == EMCY_NO_ERROR],
     }
 
 

@@ -39,6 +39,7 @@ from controller.drive_master import (
 )
 from controller.rigs.fine_stage.law import build_fine_stage_law, step_reference
 from controller.loop import ControlLoop, Outcome, Pacing, RunResult
+from controller.results import emcy_report
 from emulator.config import EmulatorConfig, load_emulator_config
 from emulator.drives.cia402 import Drive, DriveState, Emergency, statusword
 from emulator.service import EmulatorService
@@ -412,6 +413,9 @@ def test_enable_sequence_resets_a_drive_that_starts_in_fault(make_rig, controlle
 
     assert run.outcome is Outcome.COMPLETED, run.reason
     assert run.emergencies == [("f_x1", 0x5000, 0x01), ("f_x1", 0x0000, 0x00)]
+    # The results report the fault as the emergency and the 0x0000 that follows it as its reset.
+    assert emcy_report(run.emergencies) == {
+        "emergencies": [{"drive": "f_x1", "error_code": "0x5000", "error_register": "0x01"}], "error_resets": ["f_x1"]}
     words = {role: _dedupe([cw for cw, _ in frames]) for role, frames in rig.commands().items()}
     # Reset (rising edge of bit 7), then shutdown, switch on, enable; at the end disable.
     assert words["f_x1"] == [CW_FAULT_RESET, CW_SHUTDOWN, CW_SWITCH_ON, CW_ENABLE_OPERATION, CW_SWITCH_ON,
