@@ -23,7 +23,10 @@ Each train is in one of three modes (touching the positive flank, free, touching
 negative one) and the wall in one of two; within a mode the dynamics is smooth. A step is
 classical RK4 with the modes frozen; where a mode would change inside the step, the instant
 is located by bisection to EVENT_TOLERANCE_S, the step is split there and goes on in the new
-mode, so entering and leaving the dead zone happens at the right instant whatever the step.
+mode, so entering and leaving the dead zone happens at the right instant whatever the step. A
+change is seen by comparing the modes at the step's ends, so a contact that begins and ends
+within one step goes unseen: the step must stay well below a contact's duration (a fraction
+of the mesh's period, 2 pi sqrt(J / k)).
 Time is the caller's: `advance` takes a state and a duration and returns the new state.
 """
 
