@@ -31,6 +31,7 @@ from typing import Callable
 
 from benchmarks.floor_loop import bus_config_for, floor_loop, process_cpu_s
 from canwire.bus import resolve_bus_config
+from canwire.daemon import positive
 from canwire.stats import distribution
 from launcher.host import Daemons, HostError
 
@@ -50,7 +51,7 @@ TARGETS = {"miss_over_floor": 2.0, "miss_percent": 1.0, "lateness_p99_over_floor
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="canrig benchmark", description=__doc__.splitlines()[0])
-    parser.add_argument("--period", type=float, default=0.001, help="control period in s (default %(default)s)")
+    parser.add_argument("--period", type=positive, default=0.001, help="control period in s (default %(default)s)")
     parser.add_argument("--realtime-seconds", type=float, default=25.0,
                         help="realtime run and floor loop length, s; at most 25.5, what the step job's duration "
                              "signal holds (default %(default)s)")

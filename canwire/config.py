@@ -42,8 +42,23 @@ class Section:
 
     def positive(self, key: str, kind: type[T] = float, default: T | None = None) -> T:
         value = self.get(key, kind, default)
-        if value <= 0:
+        if not (value > 0 and value != float("inf")):  # NaN and inf too
             raise self._fail(key, f"must be positive, got {value!r}")
+        return value
+
+    def positive_or_override(self, key: str, override: float | None) -> float:
+        """`key`, or the command line's value for it, which must be positive too (a period of 0
+        given on the command line is an error, never quietly replaced by the config's)."""
+        if override is None:
+            return self.positive(key)
+        if not (override > 0 and override != float("inf")):
+            raise self._fail(key, f"the command line's value must be positive, got {override!r}")
+        return float(override)
+
+    def non_negative(self, key: str, default: float | None = None) -> float:
+        value = self.get(key, float, default)
+        if not (value >= 0 and value != float("inf")):
+            raise self._fail(key, f"must be a finite number >= 0, got {value!r}")
         return value
 
     def choice(self, key: str, choices: tuple[str, ...], default: str | None = None) -> str:

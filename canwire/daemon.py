@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import json
 import logging
 import signal
@@ -37,6 +38,25 @@ def open_bus_from(args: argparse.Namespace) -> tuple[can.BusABC, str]:
     """The bus the flags (over python-can's own config) name, and a description for the log."""
     config = resolve_bus_config(args.interface, args.channel, args.port)
     return open_bus(config), describe(config)
+
+
+def positive(text: str) -> float:
+    """An argparse type: a finite number > 0 (a period), with one line otherwise."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}") from None
+    if not (value > 0.0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
+def finite_non_negative(text: str) -> float:
+    """An argparse type: a finite number >= 0 (a delay), with one line otherwise."""
+    value = non_negative(text)
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite non-negative number, got {text}")
+    return value
 
 
 def non_negative(text: str) -> float:

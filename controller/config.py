@@ -105,7 +105,7 @@ def bus_map_fields(
 
 def _timing(s: Section, overrides: dict) -> Timing:
     return Timing(
-        period_s=float(overrides.get("period_s") or s.positive("period_s")),
+        period_s=s.positive_or_override("period_s", overrides.get("period_s")),
         feedback_window=_fraction(s, "feedback_window"),
         lockstep_feedback_timeout_s=s.positive("lockstep_feedback_timeout_s"),
         stale_feedback_cycles=s.positive("stale_feedback_cycles", int),

@@ -37,6 +37,7 @@ from canwire.daemon import (
     add_bus_arguments,
     fail,
     load_then_open_bus,
+    positive,
     non_negative,
     setup_logging,
     write_json,
@@ -70,7 +71,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, tuple[str, ...]]]
     parser.add_argument("--config", required=True, help="controller config (TOML) of any rig, e.g. rigs/xy_table/controller.toml")
     parser.add_argument("--results-dir", help="one sub-folder per job here (default: the config's [supervision] results_dir)")
     parser.add_argument("--pacing", choices=[p.value for p in Pacing], default="lockstep", help="default: %(default)s")
-    parser.add_argument("--period", type=float, help="control period in s (overrides the config)")
+    parser.add_argument("--period", type=positive, help="control period in s (overrides the config)")
     parser.add_argument("--busy-poll-us", type=non_negative, default=0.0,
                         help="poll the bus without sleeping for up to this many us while a cycle's answers are "
                              "awaited; saves the wake-up of an idle CPU at the price of that CPU time (default: 0, off)")

@@ -23,6 +23,7 @@ from canwire.daemon import (
     add_bus_arguments,
     fail,
     load_then_open_bus,
+    positive,
     setup_logging,
 )
 from controller.bus_io import ControllerBus
@@ -42,7 +43,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, tuple[str, ...]]]
     parser = argparse.ArgumentParser(prog=PROGRAM, description=__doc__.splitlines()[0])
     parser.add_argument("--config", required=True, help="identification config (TOML), e.g. rigs/fine_stage/identify.toml")
     parser.add_argument("--pacing", choices=[p.value for p in Pacing], default="lockstep", help="default: %(default)s")
-    parser.add_argument("--period", type=float, help="control period in s (overrides the config)")
+    parser.add_argument("--period", type=positive, help="control period in s (overrides the config)")
     parser.add_argument("--model-delay", type=float, help="loop delay in s assumed by the model (overrides analysis_loop_delay_s)")
     parser.add_argument("--periods", type=int, help="analysed multisine periods (overrides the config)")
     parser.add_argument("--settle-periods", type=int, help="discarded multisine periods (overrides the config)")

@@ -7,7 +7,7 @@ import logging
 import sys
 
 from canwire.daemon import (
-    EXIT_OK, StopFlag, add_bus_arguments, load_then_open_bus, non_negative, setup_logging, write_json,
+    EXIT_OK, StopFlag, add_bus_arguments, finite_non_negative, load_then_open_bus, non_negative, positive, setup_logging, write_json,
 )
 from emulator.config import load_emulator_config
 from emulator.service import EmulatorService, Pacing
@@ -20,8 +20,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=PROGRAM, description=__doc__)
     parser.add_argument("--config", required=True, help="emulator rig config (TOML), e.g. rigs/fine_stage/emulator.toml")
     parser.add_argument("--pacing", choices=[p.value for p in Pacing], default="lockstep")
-    parser.add_argument("--period", type=float, help="control period in s (overrides the config)")
-    parser.add_argument("--command-delay", type=float, help="lockstep: command apply delay after SYNC, s")
+    parser.add_argument("--period", type=positive, help="control period in s (overrides the config)")
+    parser.add_argument("--command-delay", type=finite_non_negative, help="lockstep: command apply delay after SYNC, s")
     parser.add_argument("--busy-poll-us", type=non_negative, default=0.0,
                         help="poll the bus without sleeping where a frame is due: realtime, this many us before "
                              "each expected SYNC; lockstep, this long after each frame; saves the wake-up of an "

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from canwire.bus import LEAN_INTERFACE
+from canwire.daemon import positive
 from launcher.host import HostError, bus_arguments, env, run_one_job
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "xy_table"
@@ -61,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--controller-config", default=str(RIG_DIR / "controller.toml"))
     parser.add_argument("--no-plots", action="store_true")
     parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep", help="default: %(default)s")
-    parser.add_argument("--period", type=float, help="control period in s (both daemons)")
+    parser.add_argument("--period", type=positive, help="control period in s (both daemons)")
     parser.add_argument("-i", "--interface", default=LEAN_INTERFACE, help="default: %(default)s")
     parser.add_argument("-c", "--channel", help="bus channel (default: a fresh one per pair of daemons)")
     return parser
@@ -69,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run_configuration(args: argparse.Namespace, feedrate: float, configuration: Configuration, out: Path) -> dict:
     tag = f"{feedrate:g}_{configuration.name}"
-    common = ["--pacing", args.pacing] + (["--period", str(args.period)] if args.period else [])
+    common = ["--pacing", args.pacing] + (["--period", str(args.period)] if args.period is not None else [])
     emulator_args = ["--config", args.emulator_config, *common]
     try:
         results, _status = run_one_job(out, tag, emulator_args, args.controller_config, common,

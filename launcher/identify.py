@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from canwire.bus import LEAN_INTERFACE
+from canwire.daemon import finite_non_negative, positive
 from launcher.host import HostError, bus_arguments, run_one_job
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "fine_stage"
@@ -28,8 +29,8 @@ def build_parser() -> argparse.ArgumentParser:
                                      epilog="Other options go to the controller daemon (see canrig controller --help).")
     parser.add_argument("--out", default="results/identify", help="directory for data, plots and logs (default: %(default)s)")
     parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep", help="default: %(default)s")
-    parser.add_argument("--period", type=float, help="control period in s (both daemons)")
-    parser.add_argument("--command-delay", type=float, help="lockstep: emulator's command delay after SYNC, s")
+    parser.add_argument("--period", type=positive, help="control period in s (both daemons)")
+    parser.add_argument("--command-delay", type=finite_non_negative, help="lockstep: emulator's command delay after SYNC, s")
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
     parser.add_argument("--config", default=str(RIG_DIR / "identify.toml"), help="identification config (default: %(default)s)")
     parser.add_argument("--check", action="store_true", help="exit 1 if the model comparison fails its tolerance")
@@ -43,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     args, passthrough = build_parser().parse_known_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    common = ["--pacing", args.pacing] + (["--period", str(args.period)] if args.period else [])
+    common = ["--pacing", args.pacing] + (["--period", str(args.period)] if args.period is not None else [])
     emulator_args = ["--config", args.emulator_config, *common, "--results", str(out / "emulator.json")]
     if args.command_delay is not None:
         emulator_args += ["--command-delay", str(args.command_delay)]

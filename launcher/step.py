@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 from canwire.bus import LEAN_INTERFACE
+from canwire.daemon import finite_non_negative, positive
 from launcher.host import HostError, bus_arguments, run_one_job
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "fine_stage"
@@ -30,8 +31,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--decoupling", choices=("config", "thrust_distribution", "precompensator"), default="config")
     parser.add_argument("--amplitude", type=float, default=0.0, help="step in m (default: the config's step_m)")
     parser.add_argument("--duration", type=float, default=0.0, help="s (default: the config's duration_s)")
-    parser.add_argument("--period", type=float, help="control period in s (both daemons)")
-    parser.add_argument("--command-delay", type=float, help="lockstep: emulator's command delay after SYNC, s")
+    parser.add_argument("--period", type=positive, help="control period in s (both daemons)")
+    parser.add_argument("--command-delay", type=finite_non_negative, help="lockstep: emulator's command delay after SYNC, s")
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
     parser.add_argument("--controller-config", default=str(RIG_DIR / "controller.toml"))
     parser.add_argument("-i", "--interface", default=LEAN_INTERFACE, help="default: %(default)s")
@@ -42,7 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
 def run_one(args: argparse.Namespace, L_fx: float, out: Path) -> dict:
     """One emulator + controller pair for one L_fx; the step job's results."""
     tag = f"L_fx_{L_fx:.3f}"
-    common = ["--pacing", args.pacing] + (["--period", str(args.period)] if args.period else [])
+    common = ["--pacing", args.pacing] + (["--period", str(args.period)] if args.period is not None else [])
     emulator_args = ["--config", args.emulator_config, *common, "--results", str(out / f"emulator_{tag}.json")]
     if args.command_delay is not None:
         emulator_args += ["--command-delay", str(args.command_delay)]

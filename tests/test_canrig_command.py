@@ -65,3 +65,25 @@ def test_a_job_parameter_its_request_frame_cannot_carry_is_one_line_and_status_2
     assert done.returncode == 2, done.stderr
     assert len(done.stderr.strip().splitlines()) == 1 and named in done.stderr, done.stderr
     assert not list((tmp_path / "out").glob("*.log"))  # refused before any daemon started
+
+
+EMULATOR_TOML = str(Path(__file__).resolve().parent.parent / "rigs" / "fine_stage" / "emulator.toml")
+CONTROLLER_TOML = str(Path(__file__).resolve().parent.parent / "rigs" / "fine_stage" / "controller.toml")
+
+
+@pytest.mark.parametrize("args", [
+    ["run", "step", "--period", "0"],
+    ["run", "step", "--command-delay", "-0.001"],
+    ["run", "contour", "--period", "nan"],
+    ["emulator", "--config", EMULATOR_TOML, "--period", "nan"],
+    ["emulator", "--config", EMULATOR_TOML, "--command-delay", "inf"],
+    ["controller", "--config", CONTROLLER_TOML, "--period", "-1"],
+    ["benchmark", "--period", "0"],
+])
+def test_an_impossible_period_or_delay_is_refused_naming_its_flag_with_status_2(args):
+    """`--period 0` once meant "the config's period" without a word."""
+    done = canrig(*args)
+    flag = next(a for a in args if a in ("--period", "--command-delay"))
+    last = done.stderr.strip().splitlines()[-1]
+    assert done.returncode == 2, done.stderr
+    assert f"error: argument {flag}: must be a " in last and last.endswith(f", got {args[args.index(flag) + 1]}"), last

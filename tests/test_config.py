@@ -110,6 +110,13 @@ CASES = [
     # substeps below the floor
     ("emulator", "emulator.toml", r"^substeps_per_period = .*$", "substeps_per_period = 9", ["timing.substeps_per_period", "10", "9"]),
     ("emulator", "emulator.toml", r"^substeps_per_period = .*$", "substeps_per_period = 0", ["timing.substeps_per_period"]),
+    # impossible times (issue 15): negative delays, NaN and infinite periods
+    ("emulator", "emulator.toml", r"^lockstep_command_delay_s = .*$", "lockstep_command_delay_s = -0.001",
+     ["timing.lockstep_command_delay_s", ">= 0", "-0.001"]),
+    ("emulator", "emulator.toml", r"^lockstep_command_delay_s = .*$", "lockstep_command_delay_s = inf",
+     ["timing.lockstep_command_delay_s", "inf"]),
+    ("emulator", "emulator.toml", r"^period_s = .*$", "period_s = nan", ["timing.period_s", "positive", "nan"]),
+    ("controller", "controller.toml", r"^period_s = .*$", "period_s = inf", ["timing.period_s", "positive", "inf"]),
     # a cyclic message without its E2E signals (issue 15: E2E must never be silently off)
     ("emulator", "fine_stage.dbc", r"^(BO_ 385 VCM1_Feedback: 6 VCM1\n(?: SG_ .*\n){3}) SG_ CRC :", r"\1 SG_ Checksum :",
      ["VCM1_Feedback", "'CRC'", "E2E"]),
@@ -165,6 +172,15 @@ def test_dbc_that_is_not_a_dbc(rig: Path, side: str) -> None:
 def test_config_that_is_not_toml(rig: Path, side: str) -> None:
     replace(rig / f"{side}.toml", r"^\[timing\]$", "[timing")
     expect_error(side, rig, f"{side}.toml", "TOML")
+
+
+@pytest.mark.parametrize("side", LOADERS)
+@pytest.mark.parametrize("period", [0.0, -0.001, float("nan")])
+def test_a_period_given_on_the_command_line_is_never_quietly_replaced(rig: Path, side: str, period: float) -> None:
+    """`--period 0` once fell back to the config's period without a word."""
+    with pytest.raises(ConfigError) as info:
+        LOADERS[side](rig / f"{side}.toml", period_s=period)
+    assert "timing.period_s" in str(info.value) and "command line" in str(info.value)
 
 
 @pytest.mark.parametrize("side", LOADERS)
