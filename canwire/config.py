@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import tomllib
 from pathlib import Path
 from typing import Any, Callable, Mapping, TypeVar
@@ -42,7 +43,7 @@ class Section:
 
     def positive(self, key: str, kind: type[T] = float, default: T | None = None) -> T:
         value = self.get(key, kind, default)
-        if not (value > 0 and value != float("inf")):  # NaN and inf too
+        if not _finite_positive(value):
             raise self._fail(key, f"must be positive, got {value!r}")
         return value
 
@@ -51,13 +52,13 @@ class Section:
         given on the command line is an error, never quietly replaced by the config's)."""
         if override is None:
             return self.positive(key)
-        if not (override > 0 and override != float("inf")):
+        if not _finite_positive(override):
             raise self._fail(key, f"the command line's value must be positive, got {override!r}")
         return float(override)
 
     def non_negative(self, key: str, default: float | None = None) -> float:
         value = self.get(key, float, default)
-        if not (value >= 0 and value != float("inf")):
+        if not (value >= 0 and math.isfinite(value)):
             raise self._fail(key, f"must be a finite number >= 0, got {value!r}")
         return value
 
@@ -96,6 +97,11 @@ class Section:
 
     def error(self, key: str, problem: str) -> ConfigError:
         return self._fail(key, problem)
+
+
+def _finite_positive(value: float) -> bool:
+    """> 0 and finite (NaN fails the comparison)."""
+    return value > 0 and math.isfinite(value)
 
 
 # Top-level keys that name files: resolved against the file that sets them, so that a

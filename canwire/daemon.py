@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import math
 import json
 import logging
+import math
 import signal
 import sys
 from pathlib import Path
