@@ -98,6 +98,13 @@ class Section:
     def error(self, key: str, problem: str) -> ConfigError:
         return self._fail(key, problem)
 
+    def only(self, *keys: str) -> "Section":
+        """This table, checked to hold no key but `keys` (a misspelt key fails, never ignored)."""
+        unknown = sorted(set(self.values) - set(keys))
+        if unknown:
+            raise self._fail(unknown[0], f"unknown key; expected one of {', '.join(keys)}")
+        return self
+
 
 def _finite_positive(value: float) -> bool:
     """> 0 and finite (NaN fails the comparison)."""

@@ -80,9 +80,11 @@ class BusMap:
 
 
 def bus_map_fields(
-    top: Section, drive_roles: tuple[str, ...], sensor_roles: tuple[str, ...], overrides: dict
+    top: Section, drive_roles: tuple[str, ...], sensor_roles: tuple[str, ...], overrides: dict,
+    evaluation_roles: tuple[str, ...] | None = None,
 ) -> dict[str, Any]:
-    """The BusMap part of any rig's controller config (the scenario excepted), as keywords."""
+    """The BusMap part of any rig's controller config (the scenario excepted), as keywords.
+    `evaluation_roles`: what the emulator-only frames may carry (default: the sensor roles' truth)."""
     conventions, e2e = top.section("conventions"), top.section("e2e")
     db = dbc_named_by(top)
     return dict(
@@ -98,7 +100,7 @@ def bus_map_fields(
         sync_message=top.section("sync").get("message", str),
         drives={role: _drive(role, top.section("drives").section(role)) for role in drive_roles},
         sensors={role: _signal(top.section("sensors").section(role)) for role in sensor_roles},
-        evaluation=_evaluation(top, sensor_roles),
+        evaluation=_evaluation(top, sensor_roles if evaluation_roles is None else evaluation_roles),
         supervision=load_supervision(top, db, conventions.get("nmt_state_signal", str)),
     )
 
@@ -140,11 +142,11 @@ def _signal(s: Section) -> SignalRef:
     return SignalRef(message=s.get("message", str), signal=s.get("signal", str))
 
 
-def _evaluation(top: Section, sensor_roles: tuple[str, ...]) -> dict[str, SignalRef]:
+def _evaluation(top: Section, roles: tuple[str, ...]) -> dict[str, SignalRef]:
     if "evaluation" not in top.values:
         return {}
-    evaluation = top.section("evaluation")
-    return {role: _signal(evaluation.section(role)) for role in sensor_roles if role in evaluation.values}
+    evaluation = top.section("evaluation").only(*roles)  # a misspelt role would be silently untraced
+    return {role: _signal(evaluation.section(role)) for role in roles if role in evaluation.values}
 
 
 def check_bus_map_against_dbc(config: BusMap, top: Section, limits: dict[str, float]) -> None:

@@ -176,9 +176,18 @@ def _check_against_dbc(config: EmulatorConfig, top: Section) -> None:
             require_signal(db, t.message, t.signal)
     except ValueError as exc:
         raise ConfigError(f"{config.path}: DBC {top.values['dbc']} does not match: {exc}") from None
-    inputs = RIGS[config.rig].plant_inputs
-    if sorted(d.plant_input for d in config.drives) != sorted(inputs):
-        raise top.error("drives", f"need exactly one drive for each plant input {inputs}")
+    kind = RIGS[config.rig]
+    driven = [d.plant_input for d in config.drives]
+    required = [i for i in kind.plant_inputs if i not in kind.optional_inputs]
+    if len(set(driven)) != len(driven) or not set(required) <= set(driven):
+        optional = f" (optional: {', '.join(kind.optional_inputs)})" if kind.optional_inputs else ""
+        raise top.error("drives", f"need exactly one drive for each plant input {kind.plant_inputs}{optional}")
+    absent = {q: i for i, quantities in kind.optional_inputs.items() if i not in driven for q in quantities}
+    for table, entries in (("sensors", {s.name: s.quantity for s in config.sensors}),
+                           ("truth", {t.quantity: t.quantity for t in config.truth})):
+        for name, quantity in entries.items():
+            if quantity in absent:
+                raise top.error(f"{table}.{name}", f"{quantity} exists only with a drive for {absent[quantity]}")
 
 
 def _require_range(db: cantools.database.can.Database, message: str, signal: str, limit: float) -> None:

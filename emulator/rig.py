@@ -14,7 +14,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Callable
 
 from canwire.config import Section
@@ -110,3 +110,7 @@ class RigKind:
     quantities: tuple[str, ...]
     load_plant: Callable[[Section], Any]  # the config's top table -> that rig's plant setup
     rig_class: Callable[[EmulatorConfig], TickedRig]
+    # Inputs whose actuator a config may leave out (the backlash pair's second slave motor: the
+    # paper's conventional configuration has one), each with the quantities that exist only
+    # with that actuator (its encoder, its gear train's torque); every other input needs its drive.
+    optional_inputs: dict[str, tuple[str, ...]] = field(default_factory=dict)
