@@ -37,6 +37,7 @@ JOBS: dict[str, Command] = {
     "contour": Command("launcher.contour", "XY table: the circle with each controller configuration (a fresh daemon pair each), the performance table"),
     "identify": Command("launcher.identify", "any rig: identify the frequency response through the bus, passed or failed against the model"),
     "friction-id": Command("launcher.friction_id", "XY table: stiction and Coulomb friction per axis and direction"),
+    "backlash": Command("launcher.backlash", "backlash pair: free motion and contact, conventional and proposed (a fresh daemon pair each), the table"),
 }
 
 
