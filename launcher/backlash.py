@@ -89,8 +89,9 @@ def table_row(case: Case, results: dict) -> dict:
             "backlash_error_peak_rad": m["backlash_error_rad"]["peak"],
             "backlash_error_rms_rad": m["backlash_error_rad"]["rms"],
             "tracking_error_peak_rad": m["tracking_error_rad"]["peak"],
-            "action_reaction_residual_peak_nm": m["action_reaction_residual_nm"]["peak"],
-            "master_reaction_peak_nm": m["master_reaction_peak_nm"],
+            "operator_torque_rms_nm": m["master_reaction_nm"]["rms"],
+            "residual_rms_nm": m["action_reaction_residual_nm"]["rms"],
+            "residual_in_band_rms_nm": m["action_reaction_residual_in_band_nm"]["rms"],
             "trains_engaged": [g["engaged_throughout"] for g in m["gears"].values()],
             "trains_free_fraction": [g["free_fraction"] for g in m["gears"].values()],
             "motor_torque_peak_nm": m["motor_torque_peak_nm"],
@@ -100,8 +101,9 @@ def table_row(case: Case, results: dict) -> dict:
 
 
 def markdown(rows: list[dict]) -> str:
-    lines = ["| case | backlash error peak / rms [rad] | tracking peak [rad] | action-reaction residual peak [mN m] "
-             "| operator torque peak [mN m] | gear trains engaged (free time) | motor torque peaks [mN m] | wall torque peak [N m] |",
+    lines = ["| case | backlash error peak / rms [rad] | tracking peak [rad] | operator torque rms [mN m] "
+             "| action-reaction residual rms, in band / all [mN m] | gear trains engaged (free time) "
+             "| motor torque peaks [mN m] | wall torque peak [N m] |",
              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         if "backlash_error_peak_rad" not in r:
@@ -110,8 +112,9 @@ def markdown(rows: list[dict]) -> str:
         trains = ", ".join("yes" if e else f"no ({f:.0%})" for e, f in zip(r["trains_engaged"], r["trains_free_fraction"]))
         torques = ", ".join(f"{role} {1e3 * v:.1f}" for role, v in r["motor_torque_peak_nm"].items())
         lines.append(f"| {r['case'].replace('_', ', ')} | {r['backlash_error_peak_rad']:.3f} / {r['backlash_error_rms_rad']:.3f} "
-                     f"| {r['tracking_error_peak_rad']:.3f} | {1e3 * r['action_reaction_residual_peak_nm']:.2f} "
-                     f"| {1e3 * r['master_reaction_peak_nm']:.2f} | {trains} | {torques} | {r['wall_torque_peak_nm']:.3f} |")
+                     f"| {r['tracking_error_peak_rad']:.3f} | {1e3 * r['operator_torque_rms_nm']:.2f} "
+                     f"| {1e3 * r['residual_in_band_rms_nm']:.2f} / {1e3 * r['residual_rms_nm']:.2f} "
+                     f"| {trains} | {torques} | {r['wall_torque_peak_nm']:.3f} |")
     return "\n".join(lines) + "\n"
 
 

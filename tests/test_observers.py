@@ -149,3 +149,25 @@ def test_a_bilateral_pair_tracks_positions_and_balances_action_and_reaction():
     deepest = max(r for _, _, r in contact)
     deep = [(s, r) for _, s, r in contact if r > 0.5 * deepest]
     assert rms([s for s, _ in deep]) < 0.02 * rms([r for _, r in deep])
+
+
+@pytest.mark.parametrize("delay", [1, 2])
+def test_over_a_delayed_bus_the_dob_pairs_each_velocity_change_with_the_torque_that_caused_it(delay):
+    """Commands reach the motor `delay` periods late (a synchronous drive on a bus): a DOB that
+    knows the delay estimates the disturbance under a varying command; one that does not takes
+    the difference of two commands for a disturbance."""
+    disturbance = 0.02
+    torques = [0.05 * math.sin(2 * math.pi * 20 * k * PERIOD) for k in range(300)]
+    errors = {}
+    for assumed in (delay, 0):
+        motor, observer = SimulatedMotor(), DisturbanceObserver(NominalMotor(J), CUTOFF, PERIOD, input_delay_periods=assumed)
+        worst = 0.0
+        for k, torque in enumerate(torques):
+            estimate = observer.observe(motor.velocity)
+            if k > 100:
+                worst = max(worst, abs(estimate - disturbance))
+            observer.applied(torque)
+            motor.period(torques[k - delay] if k >= delay else 0.0, lambda angle, velocity: disturbance)
+        errors[assumed] = worst
+    assert errors[delay] < 1e-9  # the filter of an exact input: the disturbance itself
+    assert errors[0] > 0.1 * disturbance

@@ -49,7 +49,7 @@ def _teleoperate(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
             return False, f"teleoperation: no metrics ({exc})", results
         from controller.rigs.backlash_pair.plot import plot_teleoperation  # matplotlib only here
 
-        plot_teleoperation(run.trace, results, config, ctx.out / "plot.png")
+        plot_teleoperation(run.trace, law.log, results, config, ctx.out / "plot.png")
         return True, verdict(results), results
 
     return JobOutcome(False, "", {}, hold=(law, _no_reference, last_t), report=report)
@@ -68,7 +68,8 @@ def verdict(results: dict) -> str:
                         for name, g in m["gears"].items())
     return (f"{results['configuration']}: backlash error peak {m['backlash_error_rad']['peak']:.3f} rad "
             f"(rms {m['backlash_error_rad']['rms']:.3f}), tracking peak {m['tracking_error_rad']['peak']:.3f} rad, "
-            f"action-reaction residual peak {m['action_reaction_residual_nm']['peak'] * 1e3:.2f} mN m; {engaged}")
+            f"action-reaction residual rms {m['action_reaction_residual_in_band_nm']['rms'] * 1e3:.2f} mN m in band "
+            f"(operator {m['master_reaction_nm']['rms'] * 1e3:.2f}); {engaged}")
 
 
 JOBS = (

@@ -19,6 +19,17 @@ from controller.rigs.backlash_pair.config import ANGLE_OF, GEAR_TORQUES, MASTER,
 from controller.rigs.backlash_pair.law import ReactionLog
 
 
+BAND_AVERAGE_S = 0.02  # the residual's in-band part: a 20 ms moving average (a notch at 50 Hz, flat to 5 Hz)
+
+
+def moving_average(values: np.ndarray, samples: int) -> np.ndarray:
+    """The mean of each sample's last `samples` (fewer at the start)."""
+    sums = np.cumsum(np.concatenate([[0.0], values]))
+    index = np.arange(values.size)
+    counts = np.minimum(index + 1, samples)
+    return (sums[index + 1] - sums[index + 1 - counts]) / counts
+
+
 def window_of(t: Sequence[float], seconds: float, period_s: float) -> np.ndarray:
     """The samples of the last `seconds` (a mask)."""
     t = np.asarray(t, dtype=float)
@@ -65,8 +76,13 @@ def teleoperation_metrics(config: BacklashControllerConfig, trace: Trace, log: R
         "wall_torque_peak_nm": float(np.nanmax(np.abs(np.asarray(trace.true[WALL_TORQUE], dtype=float)[steady]))),
     }
     law_steady = window_of(log.t, seconds, period)
-    residual = np.asarray(log.master) + np.asarray(log.slave)
+    master_reaction = np.asarray(log.master)
+    residual = master_reaction + np.asarray(log.slave)
     metrics["action_reaction_residual_nm"] = _peak_rms(residual[law_steady])
-    metrics["master_reaction_peak_nm"] = float(np.max(np.abs(np.asarray(log.master)[law_steady])))
+    # The estimates carry the encoders' quantisation (one count of velocity change is 2.5 mN m
+    # of inertia torque before the observer's filter); the operator's band is a few hertz.
+    samples = max(1, round(BAND_AVERAGE_S / period))
+    metrics["action_reaction_residual_in_band_nm"] = _peak_rms(moving_average(residual, samples)[law_steady])
+    metrics["master_reaction_nm"] = _peak_rms(master_reaction[law_steady])
     metrics["backlash_error_in_plays"] = metrics["backlash_error_rad"]["peak"] / (config.ratio * config.backlash_rad)
     return metrics

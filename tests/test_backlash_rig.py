@@ -1,0 +1,154 @@
+"""The backlash pair (paper 001) through the bus: its configs, its emulated plant, and the four
+cases of `canrig run backlash` (free motion and contact, conventional and proposed) as two
+processes each in lockstep, against the claims the paper makes of twist control."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from canwire.config import ConfigError
+from controller.rigs.backlash_pair.config import load_backlash_controller_config
+from emulator.config import load_emulator_config
+from emulator.rigs import RIGS
+
+ROOT = Path(__file__).resolve().parent.parent
+RIG = ROOT / "rigs" / "backlash_pair"
+PLAY_AT_THE_MOTOR = 43.0 * math.radians(0.5)  # rad: plant.toml's backlash seen at the motor scale
+CASE_DURATION_S = 2.5  # two and a half operator cycles: the last whole one is the steady window
+
+
+def copy_rig(tmp_path: Path) -> Path:
+    folder = tmp_path / "backlash_pair"
+    shutil.copytree(RIG, folder)
+    for name in ("emulator_conventional.toml", "controller_conventional.toml"):
+        path = folder / name
+        path.write_text(path.read_text().replace('"../../dbc/', f'"{ROOT}/dbc/'))
+    return folder
+
+
+# ---- configs -------------------------------------------------------------------------------
+
+
+def test_the_conventional_rig_mounts_one_slave_motor_and_the_proposed_two():
+    conventional = load_emulator_config(RIG / "emulator_conventional.toml")
+    proposed = load_emulator_config(RIG / "emulator_contact.toml")
+    assert [d.plant_input for d in conventional.drives] == ["tau_master", "tau_slave_1"]
+    assert [d.plant_input for d in proposed.drives] == ["tau_master", "tau_slave_1", "tau_slave_2"]
+    assert conventional.plant.wall is None and proposed.plant.wall is not None
+    assert RIGS["backlash_pair"].rig_class(conventional).joint.n == 1
+    assert RIGS["backlash_pair"].rig_class(proposed).joint.n == 2
+
+
+def test_the_controller_configuration_follows_the_drives_it_maps():
+    assert load_backlash_controller_config(RIG / "controller_conventional.toml").configuration == "conventional"
+    proposed = load_backlash_controller_config(RIG / "controller.toml")
+    assert proposed.configuration == "proposed" and proposed.slave_roles == ("slave_1", "slave_2")
+
+
+@pytest.mark.parametrize("file, edit, named", [
+    ("plant.toml", ("[gear]         #", "[gear]\nbacklash_degree = 0.5\n#"), "gear.backlash_degree: unknown key"),
+    ("plant.toml", ("ratio = 43.0", "ratio = -43.0"), "gear.ratio: must be positive"),
+    ("plant.toml", ("direction = 1 ", "direction = 2 "), "wall.direction: must be 1 or -1"),
+    ("emulator_conventional.toml", ('environment = "free"', 'environment = "vacuum"'), "environment: must be one of free, wall"),
+    # an encoder of the second slave motor on a rig that does not mount it
+    ("emulator_conventional.toml", ('quantity = "slave_1_rad"', 'quantity = "slave_2_rad"'),
+     "sensors.slave_1_encoder: slave_2_rad exists only with a drive for tau_slave_2"),
+])
+def test_a_bad_emulator_config_fails_naming_the_file_and_the_key(tmp_path, file, edit, named):
+    folder = copy_rig(tmp_path)
+    path = folder / file
+    assert edit[0] in path.read_text()
+    path.write_text(path.read_text().replace(*edit, 1))
+    with pytest.raises(ConfigError) as error:
+        load_emulator_config(folder / "emulator_conventional.toml")
+    assert named in str(error.value) and file in str(error.value)
+
+
+@pytest.mark.parametrize("file, edit, named", [
+    ("controller_conventional.toml", ("[limits]", "[twist]\nforce_gain = 1.0\nload_share = 1.0\ncommand_nm = 0.002\n\n[limits]"),
+     "twist: twist control needs the second slave motor"),
+    ("controller.toml", ("[twist]", "[twisted]"), "twist: missing table"),
+    ("controller_conventional.toml", ("[evaluation.wall_torque]", "[evaluation.wal_torque]"), "evaluation.wal_torque: unknown key"),
+    ("controller_conventional.toml", ("input_delay_periods = 1", "input_delay_periods = -1"), "observers.input_delay_periods"),
+])
+def test_a_bad_controller_config_fails_naming_the_key(tmp_path, file, edit, named):
+    folder = copy_rig(tmp_path)
+    path = folder / file
+    assert edit[0] in path.read_text()
+    path.write_text(path.read_text().replace(*edit, 1))
+    with pytest.raises(ConfigError) as error:
+        load_backlash_controller_config(folder / file)
+    assert named in str(error.value)
+
+
+# ---- the plant -----------------------------------------------------------------------------
+
+
+def test_the_operator_moves_the_master_and_nothing_moves_the_slaves_without_torque():
+    rig = RIGS["backlash_pair"].rig_class(load_emulator_config(RIG / "emulator.toml"))
+    rig.advance_to(0.25)  # drives disabled: no torque anywhere; the hand pulls towards 3 sin(2 pi t)
+    values = rig.sample().values
+    assert values["master_rad"] > 0.1
+    assert values["slave_1_rad"] == values["slave_2_rad"] == values["output_rad"] == 0.0
+    assert values["gear_1_torque"] == values["gear_2_torque"] == values["wall_torque"] == 0.0
+
+
+# ---- the four cases through the bus ----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def four_cases(tmp_path_factory) -> dict[str, dict]:
+    out = tmp_path_factory.mktemp("backlash")
+    done = subprocess.run([sys.executable, "-m", "launcher.cli", "run", "backlash", "--out", str(out),
+                           "--duration", str(CASE_DURATION_S)], capture_output=True, text=True, timeout=900, cwd=ROOT)
+    assert done.returncode == 0, done.stderr[-3000:]
+    rows = json.loads((out / "backlash_table.json").read_text())
+    assert (out / "backlash_table.md").read_text() in done.stdout  # the table the README quotes
+    assert all((out / f"{row['case']}.png").is_file() for row in rows)
+    return {row["case"]: row for row in rows}
+
+
+
+@pytest.mark.processes
+def test_every_case_completes_over_the_bus_without_a_bad_frame(four_cases):
+    assert sorted(four_cases) == ["contact_conventional", "contact_proposed", "free_conventional", "free_proposed"]
+    for row in four_cases.values():
+        assert row["outcome"] == "completed" and row["passed"]
+
+
+@pytest.mark.processes
+@pytest.mark.parametrize("environment", ["free", "contact"])
+def test_twist_keeps_both_trains_engaged_and_one_motor_alone_does_not(four_cases, environment):
+    proposed, conventional = four_cases[f"{environment}_proposed"], four_cases[f"{environment}_conventional"]
+    assert proposed["trains_engaged"] == [True, True]
+    assert conventional["trains_engaged"] == [False] and conventional["trains_free_fraction"][0] > 0.05
+
+
+@pytest.mark.processes
+@pytest.mark.parametrize("environment", ["free", "contact"])
+def test_twist_cuts_the_backlash_error_three_times_or_more(four_cases, environment):
+    """Paper 001: about three times, in free motion and in contact."""
+    proposed, conventional = four_cases[f"{environment}_proposed"], four_cases[f"{environment}_conventional"]
+    assert conventional["backlash_error_peak_rad"] > 0.3 * PLAY_AT_THE_MOTOR  # the play does open
+    assert proposed["backlash_error_peak_rad"] < conventional["backlash_error_peak_rad"] / 3
+
+
+@pytest.mark.processes
+def test_bilateral_control_tracks_the_master_and_balances_action_and_reaction(four_cases):
+    for row in four_cases.values():
+        assert row["tracking_error_peak_rad"] < 0.1  # of the operator's 3 rad
+        # action and reaction: in the operator's band, the residual is below the operator's torque
+        assert row["residual_in_band_rms_nm"] < 0.7 * row["operator_torque_rms_nm"]
+
+
+@pytest.mark.processes
+def test_only_the_contact_cases_press_the_wall(four_cases):
+    for name, row in four_cases.items():
+        assert (row["wall_torque_peak_nm"] > 0.05) == name.startswith("contact"), name
