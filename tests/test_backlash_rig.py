@@ -152,3 +152,17 @@ def test_bilateral_control_tracks_the_master_and_balances_action_and_reaction(fo
 def test_only_the_contact_cases_press_the_wall(four_cases):
     for name, row in four_cases.items():
         assert (row["wall_torque_peak_nm"] > 0.05) == name.startswith("contact"), name
+
+
+@pytest.mark.processes
+def test_the_sweep_finds_where_command_delay_costs_the_proposed_configuration_its_hold(tmp_path):
+    """At 1 kHz the controller is designed for one period of delay: it holds there, not at four."""
+    out = tmp_path / "sweep"
+    done = subprocess.run([sys.executable, "-m", "launcher.cli", "run", "backlash-sweep", "--out", str(out),
+                           "--configurations", "proposed", "--periods", "0.001", "--delays", "1", "4",
+                           "--duration", "2"], capture_output=True, text=True, timeout=900, cwd=ROOT)
+    assert done.returncode == 0, done.stderr[-3000:]
+    rows = {row["delay_periods"]: row for row in json.loads((out / "backlash_sweep.json").read_text())}
+    assert rows[1]["held"] and rows[1]["trains_engaged"] == [True, True]
+    assert not rows[4]["held"] and rows[4]["tracking_error_peak_rad"] > 10 * rows[1]["tracking_error_peak_rad"]
+    assert "| proposed | 1 ms |" in done.stdout and "**lost**" in done.stdout
