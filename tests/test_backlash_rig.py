@@ -166,3 +166,16 @@ def test_the_sweep_finds_where_command_delay_costs_the_proposed_configuration_it
     assert rows[1]["held"] and rows[1]["trains_engaged"] == [True, True]
     assert not rows[4]["held"] and rows[4]["tracking_error_peak_rad"] > 10 * rows[1]["tracking_error_peak_rad"]
     assert "| proposed | 1 ms |" in done.stdout and "**lost**" in done.stdout
+
+
+@pytest.mark.processes
+def test_the_rig_runs_unchanged_against_a_dbc_that_renames_reorders_and_rescales_its_signals(tmp_path):
+    from launcher.host import bus_arguments, run_one_job
+
+    variant = ROOT / "rigs" / "backlash_pair_variant"
+    results, _ = run_one_job(tmp_path, "variant", ["--config", str(variant / "emulator.toml")], variant / "controller.toml",
+                             [], bus_arguments(), "teleoperate", 600.0, duration=CASE_DURATION_S)
+    assert results["outcome"] == "completed" and results["frames"]["errors_total"] == 0
+    m = results["metrics"]
+    assert [g["engaged_throughout"] for g in m["gears"].values()] == [True, True]
+    assert m["backlash_error_rad"]["peak"] < 0.1 * PLAY_AT_THE_MOTOR
