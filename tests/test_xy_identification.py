@@ -21,7 +21,8 @@ from canwire.config import ConfigError
 from controller import identify_cli
 from controller.analysis.margins import discretize_with_delay
 from controller.rigs.xy_table.config import load_xy_controller_config
-from controller.rigs.xy_table.identification import EXCITE, experiment_from_trace, load_axis_identification_config, positions_from_increments
+from controller.identification.sliding import excite_name, experiment_from_trace, positions_from_increments
+from controller.rigs.xy_table.identification import load_axis_identification_config, sliding_experiment
 from controller.fidelity import compare, fidelity_case
 from controller.rigs.xy_table.fidelity import axis_state_space, INPUTS, OUTPUTS
 from controller.identification.estimate import FrequencyResponse, estimate_frequency_response
@@ -54,10 +55,10 @@ def simulated_trace(xy_config, ident, excited_drive: str, count_m: float | None)
     n = round(ident.experiment_s / period)
     for k in range(n):
         t = k * period
-        refs = {EXCITE[drive]: (multisine(t) if drive == excited_drive else 0.0) for drive in INPUTS}
+        refs = {excite_name(drive): (multisine(t) if drive == excited_drive else 0.0) for drive in INPUTS}
         measured = {position: states[drive][0] if count_m is None else round(states[drive][0] / count_m) * count_m
                     for position, drive in zip(OUTPUTS, INPUTS)}
-        commands = {drive: (round(ident.bias[drive] + refs[EXCITE[drive]]) if drive == excited_drive else 0.0)
+        commands = {drive: (round(ident.bias[drive] + refs[excite_name(drive)]) if drive == excited_drive else 0.0)
                     for drive in INPUTS}
         trace.append(t, refs, measured, {}, commands, True)
         for (axis, model), drive in zip(xy_config.axes.items(), INPUTS):
@@ -80,7 +81,7 @@ def test_increments_recover_the_sliding_axis_where_positions_do_not(xy_config, i
     segment = round(ident.multisine_period_s / period)
     traces = {drive: simulated_trace(xy_config, ident, drive, count_m) for drive in INPUTS}
     ((freqs, window),) = ident.windows(period)
-    experiments = [experiment_from_trace(traces[drive], drive, window)[0] for drive in INPUTS]
+    experiments = [experiment_from_trace(traces[drive], sliding_experiment(xy_config, ident), drive, window)[0] for drive in INPUTS]
     increments = estimate_frequency_response(experiments, freqs, period, segment)
     report = compare(positions_from_increments(increments, period), fidelity_case("xy_table", xy_config, 0.0))
     for pair in report["pairs"].values():

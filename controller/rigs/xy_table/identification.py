@@ -1,24 +1,19 @@
 """Frequency-response identification of the XY table's axes through the bus (issue 4's second case).
 
 Each axis Y/U = K/(s(tau s + 1)) is linear only while the axis slides one way: the friction
-is then a constant force. So one experiment per axis, open loop: the excited axis gets a bias
-command plus the excitation, with the bias minus the excitation's peak above the axis's stiction
+is then a constant force. So one experiment per axis, open loop, with the shared sliding
+identification (controller/identification/sliding.py): the excited axis gets a bias command
+plus the excitation, with the bias minus the excitation's peak above the axis's stiction
 (checked at start), so that it breaks away at once and never stops; the other axis gets zero
-and sticks. The position then grows without bound (a ramp plus the periodic response), which
-a spectrum of one period would smear over every line; the increment y[k] - y[k-1] is periodic
-(the ramp becomes a constant, on the DC bin only). So G is estimated on the increments with the
-shared joint input-output estimator, and G = G_increment / (1 - z^-1) exactly, at z = e^{j w T}.
+and sticks; G from the position increments.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
-
-import numpy as np
 
 from canwire.config import Section, load_toml
 from canwire.daemon import write_json
@@ -26,18 +21,14 @@ from canwire.pacing import Pacing
 from controller.bus_io import ControllerBus
 from controller.fidelity import fidelity_case
 from controller.identification.config import ExcitationPlan, load_excitation_plan
-from controller.identification.estimate import Experiment, FrequencyResponse, estimate_over_windows, fill_gaps
-from controller.identification.excitation import Multisine, SteppedSine
 from controller.identification.report import common_report, summary, with_model_delay, write_csv
-from controller.identification.run import Identified, IdentificationFailed, progress_logger
-from controller.loop import ControlLoop, Outcome, Trace
+from controller.identification.run import Identified
+from controller.identification.sliding import SlidingExperiment, identify_sliding
 from controller.rig import Identification, StopRequested
 from controller.rigs.xy_table.config import AXES, XYControllerConfig, load_xy_controller_config, signal_scale
 from controller.rigs.xy_table.fidelity import INPUTS, OUTPUTS, SIGNAL_UNITS
 
 log = logging.getLogger("canrig.identify")
-
-EXCITE = {drive: f"excite_{drive}" for drive in INPUTS}
 
 
 @dataclass(frozen=True)
@@ -86,76 +77,11 @@ def _check_sliding(s: Section, config: AxisIdentificationConfig, controller: XYC
                                           f"{config.experiment_s:g} s experiment, over {config.max_travel_m * 1e3:g} mm")
 
 
-class SlidingExcitationLaw:
-    """Open loop: the excited drive at its bias plus the excitation, rounded to the setpoint's
-    step on the bus (so the trace holds what the drive received); the other drive at zero."""
-
-    def __init__(self, excited_drive: str, bias: float, command_step: float):
-        self.excited_drive = excited_drive
-        self.bias = bias
-        self.command_step = command_step
-
-    def reset(self) -> None:
-        pass
-
-    def update(self, t: float, references: dict[str, float], measurements: dict[str, float]) -> dict[str, float]:
-        command = round((self.bias + references[EXCITE[self.excited_drive]]) / self.command_step) * self.command_step
-        return {drive: (command if drive == self.excited_drive else 0.0) for drive in INPUTS}
-
-
-def excitation_reference(excited_drive: str, excitation: Multisine | SteppedSine) -> Callable[[float], dict[str, float]]:
-    def reference(t: float) -> dict[str, float]:
-        return {EXCITE[drive]: (excitation(t) if drive == excited_drive else 0.0) for drive in INPUTS}
-
-    return reference
-
-
-def identify_axes(
-    config: XYControllerConfig,
-    ident: AxisIdentificationConfig,
-    bus: ControllerBus,
-    pacing: Pacing,
-    should_stop: Callable[[], bool] = lambda: False,
-) -> Identified:
-    period = config.timing.period_s
-    run_config = replace(config, scenario=replace(config.scenario, duration_s=ident.experiment_s))
-    runs = []
-    for axis, (_, drive) in AXES.items():
-        command = config.drives[drive]
-        law = SlidingExcitationLaw(drive, ident.bias[drive], signal_scale(config, command.command_message, command.setpoint_signal))
-        loop = ControlLoop(run_config, bus, law, excitation_reference(drive, ident.excitation(drive)), pacing,
-                           should_stop=should_stop, progress=progress_logger(ident, f"axis {axis}, exciting {drive}"))
-        run = loop.run()
-        if run.outcome is not Outcome.COMPLETED:
-            raise IdentificationFailed(run.outcome, run.reason)
-        runs.append(run)
-    increments, gaps = estimate_over_windows(
-        lambda window: [experiment_from_trace(run.trace, drive, window) for run, drive in zip(runs, INPUTS)],
-        ident.windows(period), period, round(ident.multisine_period_s / period),
-    )
-    return Identified(0.0, positions_from_increments(increments, period), runs, gaps)
-
-
-def experiment_from_trace(trace: Trace, excited_drive: str, window: slice) -> tuple[Experiment, int]:
-    """One analysed window: excitation, commands sent, and the position increments (the sample
-    before the window is kept, so that the first increment is inside it)."""
-    inputs = {drive: np.asarray(trace.commands[drive], dtype=float)[window] for drive in INPUTS}
-    outputs, missing = {}, 0
-    for position in OUTPUTS:
-        filled, gaps = fill_gaps(np.asarray(trace.measured[position], dtype=float)[window.start - 1:window.stop])
-        outputs[position] = np.diff(filled)
-        missing += gaps
-    excitation = np.asarray(trace.references[EXCITE[excited_drive]], dtype=float)[window]
-    if excitation.size != window.stop - window.start:
-        raise IdentificationFailed(Outcome.COMPLETED, f"trace holds {excitation.size} samples of the window, "
-                                                      f"expected {window.stop - window.start}")
-    return Experiment(excited_drive, excitation, inputs, outputs), missing
-
-
-def positions_from_increments(increments: FrequencyResponse, period_s: float) -> FrequencyResponse:
-    """Y = (Y[k] - Y[k-1]) / (1 - z^-1): exact for sampled sequences, no approximation of s."""
-    z = np.exp(2j * np.pi * increments.freqs_hz * period_s)
-    return replace(increments, G=increments.G / (1.0 - 1.0 / z)[:, None, None])
+def sliding_experiment(config: XYControllerConfig, ident: AxisIdentificationConfig) -> SlidingExperiment:
+    steps = {drive: signal_scale(config, config.drives[drive].command_message, config.drives[drive].setpoint_signal)
+             for drive in INPUTS}
+    axis_of = {drive: axis for axis, (_, drive) in AXES.items()}
+    return SlidingExperiment(INPUTS, OUTPUTS, ident.bias, steps, lambda drive: f"axis {axis_of[drive]}, exciting {drive}")
 
 
 # ---- the rig's hooks for canrig-identify-controller ----------------------------------------
@@ -181,7 +107,7 @@ def run_all(
     config: XYControllerConfig, ident: AxisIdentificationConfig, bus: ControllerBus, pacing: Pacing,
     should_stop: StopRequested,
 ) -> list[Identified]:
-    return [identify_axes(config, ident, bus, pacing, should_stop=should_stop)]
+    return [identify_sliding(config, ident, sliding_experiment(config, ident), bus, pacing, should_stop)]
 
 
 def write_outputs(
