@@ -72,6 +72,11 @@ class BusMap:
         names += [s.message for s in self.sensors.values()] + [e.message for e in self.evaluation.values()]
         return names + ([self.supervision.request_message] if self.supervision else [])
 
+    def setpoint_step(self, role: str) -> float:
+        """One step of a drive's setpoint on the bus (its signal's DBC factor)."""
+        drive = self.drives[role]
+        return self.db.get_message_by_name(drive.command_message).get_signal_by_name(drive.setpoint_signal).scale
+
     def tx_messages(self) -> list[str]:
         names = [self.sync_message] + [d.command_message for d in self.drives.values()]
         if self.supervision:

@@ -82,7 +82,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, tuple[str, ...]]]
     ident.add_argument("--periods", type=int, help="analysed multisine periods (overrides the identification config)")
     ident.add_argument("--settle-periods", type=int, help="discarded multisine periods (overrides the identification config)")
     ident.add_argument("--no-plots", action="store_true", help="identify job: write data only")
-    rig_flags = {name: rig.identification.add_arguments(parser) for name, rig in RIGS.items() if rig.identification}
+    rig_flags = {name: rig.identification.add_arguments(parser) for name, rig in RIGS.items()}
     add_bus_arguments(parser)
     return parser, rig_flags
 
@@ -132,12 +132,13 @@ def _load(rig: ControllerRig, args: argparse.Namespace, rig_flags: dict[str, tup
             raise ConfigError(f"{args.config}: {' and '.join(given)} for the {RIGS[name].title}, this is the {rig.title}")
     path = args.identification or (Path(args.config).parent / "identify.toml")
     identification = None
-    if args.identification:
-        rig.identification_or_fail(args.identification)
-    if rig.identification and (args.identification or Path(path).is_file()):
+    if args.identification or Path(path).is_file():
         ident_args = argparse.Namespace(**{**vars(args), "config": str(path), "out": None})
         try:
             ident_config, plan = rig.identification.load(ident_args)
+            if set(ident_config.drives) != set(config.drives):  # it would command drives not enabled, or miss some
+                raise ConfigError(f"{path}: maps the drives {', '.join(ident_config.drives)}, the controller config "
+                                  f"{', '.join(config.drives)}")
             identification = (ident_config, plan, ident_args)
         except ConfigError as exc:
             if args.identification:

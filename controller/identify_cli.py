@@ -47,7 +47,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, tuple[str, ...]]]
     parser.add_argument("--model-delay", type=float, help="loop delay in s assumed by the model (overrides analysis_loop_delay_s)")
     parser.add_argument("--periods", type=int, help="analysed multisine periods (overrides the config)")
     parser.add_argument("--settle-periods", type=int, help="discarded multisine periods (overrides the config)")
-    rig_flags = {name: rig.identification.add_arguments(parser) for name, rig in RIGS.items() if rig.identification}
+    rig_flags = {name: rig.identification.add_arguments(parser) for name, rig in RIGS.items()}
     parser.add_argument("--out", default="results/identify", help="directory for JSON, CSV and PNG (default: %(default)s)")
     parser.add_argument("--no-plots", action="store_true", help="write data only")
     parser.add_argument("--check", action="store_true", help="exit 1 if the model comparison fails its tolerance")
@@ -63,7 +63,7 @@ def load(args: argparse.Namespace, rig_flags: dict[str, tuple[str, ...]]) -> tup
         given = ["--" + dest.replace("_", "-") for dest in dests if name != rig.name and getattr(args, dest) is not None]
         if given:
             raise ConfigError(f"{args.config}: {' and '.join(given)} for the {RIGS[name].title}, this is the {rig.title}")
-    return (rig, *rig.identification_or_fail(args.config).load(args))
+    return (rig, *rig.identification.load(args))
 
 
 def main(argv: list[str] | None = None) -> int:

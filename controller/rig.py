@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Protocol
 
-from canwire.config import ConfigError
 from canwire.pacing import Pacing
 from controller.bus_io import ControllerBus
 from controller.config import BusMap
@@ -176,10 +175,4 @@ class ControllerRig:
     # The law and constant reference that hold the rig where it is (given the measured sensor
     # roles): before the first job, and after a job that leaves no law of its own.
     hold: Callable[[BusMap, dict[str, float]], tuple[Law, Reference]]
-    identification: Identification | None = None  # None: the rig has no identification (yet)
-
-    def identification_or_fail(self, config_path: str) -> Identification:
-        """Its identification, or a ConfigError naming the config that asked for one."""
-        if self.identification is None:
-            raise ConfigError(f"{config_path}: the {self.title} has no frequency-response identification yet")
-        return self.identification
+    identification: Identification

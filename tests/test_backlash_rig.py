@@ -16,6 +16,7 @@ import pytest
 from canwire.config import ConfigError
 from controller.rigs.backlash_pair.config import load_backlash_controller_config
 from emulator.config import load_emulator_config
+from controller.rigs import RIGS as RIGS_OF_CONTROLLER
 from emulator.rigs import RIGS
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -179,3 +180,54 @@ def test_the_rig_runs_unchanged_against_a_dbc_that_renames_reorders_and_rescales
     m = results["metrics"]
     assert [g["engaged_throughout"] for g in m["gears"].values()] == [True, True]
     assert m["backlash_error_rad"]["peak"] < 0.1 * PLAY_AT_THE_MOTOR
+
+
+# ---- identification: a slave motor with its gear locked -------------------------------------
+
+
+def test_a_bias_that_would_let_the_gear_unlock_is_refused_at_start(tmp_path):
+    from controller.rigs.backlash_pair.identification import load_gear_identification_config
+
+    folder = copy_rig(tmp_path)
+    path = folder / "identify_conventional.toml"
+    path.write_text(path.read_text().replace("slave_1 = 1.0e-3", "slave_1 = 7.0e-4"))
+    controller = load_backlash_controller_config(path)
+    with pytest.raises(ConfigError, match="bias.slave_1: 0.0007 minus the excitation's peak .* or the gear unlocks"):
+        load_gear_identification_config(path, controller)
+
+
+def test_the_daemon_offers_no_identify_job_for_another_configuration_than_its_own():
+    from controller import daemon
+
+    parser, rig_flags = daemon.build_parser()
+    conventional = str(RIG / "controller_conventional.toml")
+    args = parser.parse_args(["--config", conventional])  # the folder's identify.toml is the proposed rig's
+    _, identification = daemon._load(RIGS_OF_CONTROLLER["backlash_pair"], args, rig_flags)
+    assert identification is None
+    args = parser.parse_args(["--config", conventional, "--identification", str(RIG / "identify.toml")])
+    with pytest.raises(ConfigError, match="maps the drives master, slave_1, slave_2, the controller config master, slave_1"):
+        daemon._load(RIGS_OF_CONTROLLER["backlash_pair"], args, rig_flags)
+    args = parser.parse_args(["--config", conventional, "--identification", str(RIG / "identify_conventional.toml")])
+    assert daemon._load(RIGS_OF_CONTROLLER["backlash_pair"], args, rig_flags)[1] is not None
+
+
+@pytest.mark.processes
+@pytest.mark.parametrize("configuration", ["conventional", "proposed"])
+def test_the_locked_gear_identified_through_the_bus_matches_its_model_and_not_the_motor_alone(tmp_path, configuration):
+    suffix = "_conventional" if configuration == "conventional" else ""
+    done = subprocess.run([sys.executable, "-m", "launcher.cli", "run", "identify", "--out", str(tmp_path),
+                           "--emulator-config", str(RIG / f"emulator{suffix}.toml"),
+                           "--config", str(RIG / f"identify{suffix}.toml"), "--check", "--no-plots"],
+                          capture_output=True, text=True, timeout=900, cwd=ROOT)
+    assert done.returncode == 0, done.stderr[-3000:]
+    report = json.loads((tmp_path / "identification.json").read_text())
+    assert report["passed"] and report["frames"]["errors_total"] == 0 and report["configuration"] == configuration
+    motors = 1 if configuration == "conventional" else 2
+    assert len(report["fidelity"]["pairs"]) == motors**2  # every slave angle from every slave torque
+    # The gear is locked: at 1 Hz the response is the inertia of the motors and the output, 6 dB
+    # (conventional) or more below that of one rotor alone with its gear open.
+    table = report["runs"][0]["frequency_response"]
+    one_hertz = table["freqs_hz"].index(1.0)
+    rotor_alone_db = -20 * math.log10(1.1e-6 * (2 * math.pi) ** 2)
+    for pair in table["pairs"].values():
+        assert pair["mag_db"][one_hertz] < rotor_alone_db - 5.0

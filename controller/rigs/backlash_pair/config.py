@@ -38,6 +38,8 @@ class BacklashControllerConfig(BusMap):
     backlash_rad: float  # the play at the output, for reports (the error in units of the play)
     master_nominal: NominalMotor
     slave_nominal: NominalMotor  # each slave motor with the output's inertia seen through its gear
+    slave_rotor: NominalMotor  # one slave motor alone (its rotor and first gear, viscous friction)
+    output: NominalMotor  # the common output at the output side (inertia, viscous friction, Coulomb)
     observer_cutoff_rad_s: float
     observer_input_delay_periods: int  # periods from a command to its effect (the bus's)
     velocity_window: int
@@ -62,11 +64,13 @@ def load_backlash_controller_config(path: str | Path, **overrides: Any) -> Backl
     evaluation = EVALUATION_ROLES if two_motors else (OUTPUT, GEAR_TORQUES[0], WALL_TORQUE)
     plant = load_toml(top.path_to("plant"))
     gear = plant.section("gear")
-    ratio, output_inertia = gear.positive("ratio"), plant.section("output").positive("inertia")
-    slave = plant.section("slave_motor")
+    ratio, output_table, slave = gear.positive("ratio"), plant.section("output"), plant.section("slave_motor")
+    output = NominalMotor(output_table.positive("inertia"), output_table.non_negative("viscous"),
+                          output_table.non_negative("coulomb"))
+    rotor = NominalMotor(slave.positive("inertia"), slave.non_negative("viscous"))
     # As seen from one slave motor: its rotor and the whole output through its gear (each motor of
     # the pair may have to carry the output alone, when the other's train is at its stop).
-    slave_nominal = NominalMotor(slave.positive("inertia") + output_inertia / ratio**2, viscous=slave.non_negative("viscous"))
+    slave_nominal = NominalMotor(rotor.inertia + output.inertia / ratio**2, viscous=rotor.viscous)
     observers, bilateral, limits = top.section("observers"), top.section("bilateral"), top.section("limits")
     config = BacklashControllerConfig(
         **bus_map_fields(top, drives, tuple(ANGLE_OF[d] for d in drives), overrides, evaluation),
@@ -75,6 +79,8 @@ def load_backlash_controller_config(path: str | Path, **overrides: Any) -> Backl
         backlash_rad=math.radians(gear.positive("backlash_deg")),
         master_nominal=NominalMotor(plant.section("master").positive("inertia")),
         slave_nominal=slave_nominal,
+        slave_rotor=rotor,
+        output=output,
         observer_cutoff_rad_s=observers.positive("cutoff_rad_s"),
         observer_input_delay_periods=_periods(observers, "input_delay_periods"),
         velocity_window=observers.positive("velocity_window", int),

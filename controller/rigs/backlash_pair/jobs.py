@@ -2,7 +2,8 @@
 
 teleoperate: bilateral teleoperation for a duration while the operator moves the master (the
 emulator's hand model), the metrics over the last steady operator cycle, the plot and the
-trace; reset. The bilateral law is also what holds the rig between jobs (the operator never
+trace; identify: the slave motors' frequency response with the gear locked
+(identification.py); reset. The bilateral law is also what holds the rig between jobs (the operator never
 lets go): before the first job a fresh one, after a job that job's law, going on.
 """
 
@@ -11,8 +12,9 @@ from __future__ import annotations
 from typing import Any
 
 from controller.results import common_results, write_trace_csv
-from controller.rig import RESET, Job, JobContext, JobOutcome, Parameter
+from controller.rig import RESET, Job, JobContext, JobOutcome, Parameter, identification_plan, run_identification_job
 from controller.rigs.backlash_pair.config import BacklashControllerConfig, load_backlash_controller_config
+from controller.rigs.backlash_pair.identification import IDENTIFICATION
 from controller.rigs.backlash_pair.law import BilateralLaw
 from controller.rigs.backlash_pair.metrics import teleoperation_metrics
 
@@ -55,6 +57,12 @@ def _teleoperate(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
     return JobOutcome(False, "", {}, hold=(law, _no_reference, last_t), report=report)
 
 
+def _identify(ctx: JobContext, _p: dict[str, Any]) -> JobOutcome:
+    config, plan, _ = identification_plan(ctx)
+    experiments = len(config.slave_roles)
+    return run_identification_job(ctx, IDENTIFICATION, plan, round(experiments * plan.experiment_s / config.timing.period_s))
+
+
 def _check_duration(config: BacklashControllerConfig, p: dict[str, Any]) -> str | None:
     duration = p["duration"] or config.scenario.duration_s
     if duration <= config.scenario.steady_window_s:
@@ -75,5 +83,7 @@ def verdict(results: dict) -> str:
 JOBS = (
     Job("teleoperate", "bilateral teleoperation while the operator moves the master: backlash error, gear torques, plot, trace",
         (Parameter("duration", "s", 0.0, MAX_DURATION_S),), _teleoperate, check=_check_duration),
+    Job("identify", "each slave motor's frequency response with its gear locked, through the bus, checked against the model",
+        (), _identify),
     RESET,
 )
