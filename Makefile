@@ -4,6 +4,9 @@
 #   make identify - identify G through the bus for Fig. 13's L_fx, Bode plots and the model check in results/identify
 #   make contour  - the XY table's four control configurations on the circle, table and plots in results/contour
 #   make friction-id - identify the XY table's friction through the bus, results/friction_id
+#   make backlash - the backlash pair's four cases (free/contact x conventional/proposed), table and plots in results/backlash
+#   make backlash-sweep - the backlash pair over command delay x control period, results/backlash_sweep
+#   make identify-backlash - identify the backlash pair's slave motors (gear locked) through the bus, results/identify_backlash
 #   make identify-xy - identify the XY table's axes through the bus against K/(s(tau s + 1)), results/identify_xy
 #   make test-vcan - the integration suite on real SocketCAN (vcan0), in a VM if this kernel has none
 #   make benchmark-bus - the lean bus's per-frame cost and round trip beside the raw socket floor and udp_multicast
@@ -11,7 +14,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test test-vcan install benchmark benchmark-bus identify identify-xy contour friction-id
+.PHONY: run test test-vcan install benchmark benchmark-bus identify identify-xy contour friction-id backlash backlash-sweep identify-backlash
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -42,6 +45,15 @@ contour: $(STAMP)
 
 friction-id: $(STAMP)
 	$(BIN)/canrig run friction-id --out results/friction_id
+
+backlash: $(STAMP)
+	$(BIN)/canrig run backlash --out results/backlash
+
+backlash-sweep: $(STAMP)
+	$(BIN)/canrig run backlash-sweep --out results/backlash_sweep
+
+identify-backlash: $(STAMP)
+	$(BIN)/canrig run identify --emulator-config rigs/backlash_pair/emulator.toml --config rigs/backlash_pair/identify.toml --out results/identify_backlash --check
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
