@@ -13,17 +13,22 @@ exactly, at z = e^{j w T}.
 
 from __future__ import annotations
 
+import argparse
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
+from canwire.daemon import write_json
 from canwire.pacing import Pacing
 from controller.bus_io import ControllerBus
 from controller.config import BusMap
+from controller.fidelity import fidelity_case
 from controller.identification.config import ExcitationPlan
 from controller.identification.estimate import Experiment, FrequencyResponse, estimate_over_windows, fill_gaps
 from controller.identification.excitation import Multisine, SteppedSine
+from controller.identification.report import common_report, summary, write_csv
 from controller.identification.run import Identified, IdentificationFailed, progress_logger
 from controller.loop import ControlLoop, Outcome, Trace
 
@@ -111,3 +116,24 @@ def positions_from_increments(increments: FrequencyResponse, period_s: float) ->
     """Y = (Y[k] - Y[k-1]) / (1 - z^-1): exact for sampled sequences, no approximation of s."""
     z = np.exp(2j * np.pi * increments.freqs_hz * period_s)
     return replace(increments, G=increments.G / (1.0 - 1.0 / z)[:, None, None])
+
+
+def write_sliding_report(args: argparse.Namespace, config: BusMap, plan: ExcitationPlan, pacing: Pacing,
+                         identified: list[Identified], cbus: ControllerBus, fidelity: str, stem: str, title: str,
+                         units: dict[str, str], **facts: object) -> dict:
+    """A sliding identification's outputs under args.out: frf_<stem>.csv, bode_<stem>.png (unless
+    --no-plots) and identification.json; returns the report (with "passed"). `facts`: the rig's
+    own operating point (its bias, its travel), in the report and the run's entry."""
+    out = Path(args.out)
+    (item,) = identified
+    case = fidelity_case(fidelity, config, item.operating_point)
+    entry = summary(item.response, case, item.gaps_filled, **facts)
+    write_csv(entry, out / f"frf_{stem}.csv")
+    if not args.no_plots:
+        from controller.identification.plot import plot_bode  # matplotlib only when plots are asked for
+
+        plot_bode(entry, case, f"{title} ({pacing.value})", out / f"bode_{stem}.png", units=units)
+    report = {**common_report(config, plan, pacing, identified, cbus), **facts,
+              "fidelity": entry["fidelity"], "passed": entry["fidelity"]["passed"]}
+    write_json(out / "identification.json", {**report, "runs": [entry]})
+    return report

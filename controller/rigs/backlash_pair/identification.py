@@ -18,14 +18,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from canwire.config import Section, load_toml
-from canwire.daemon import write_json
 from canwire.pacing import Pacing
 from controller.bus_io import ControllerBus
 from controller.fidelity import fidelity_case
 from controller.identification.config import ExcitationPlan, load_excitation_plan
-from controller.identification.report import common_report, summary, with_model_delay, write_csv
+from controller.identification.report import with_model_delay
 from controller.identification.run import Identified
-from controller.identification.sliding import SlidingExperiment, identify_sliding
+from controller.identification.sliding import SlidingExperiment, identify_sliding, write_sliding_report
 from controller.rig import Identification, StopRequested
 from controller.rigs.backlash_pair.config import ANGLE_OF, BacklashControllerConfig, load_backlash_controller_config
 from controller.rigs.backlash_pair.fidelity import locked_inertia_and_viscous
@@ -105,28 +104,12 @@ def run_all(config: BacklashControllerConfig, ident: GearIdentificationConfig, b
 def write_outputs(args: argparse.Namespace, config: BacklashControllerConfig, ident: GearIdentificationConfig,
                   pacing: Pacing, identified: list[Identified], cbus: ControllerBus) -> dict:
     """One CSV and one Bode plot of the slave motors."""
-    out = Path(args.out)
-    (item,) = identified
-    case = fidelity_case(ident.fidelity, config, item.operating_point)
-    entry = summary(item.response, case, item.gaps_filled, bias_nm=ident.bias)
-    write_csv(entry, out / "frf_slaves.csv")
-    if not args.no_plots:
-        from controller.identification.plot import plot_bode  # matplotlib only when plots are asked for
-
-        units = {**{d: "N m" for d in config.slave_roles}, **{ANGLE_OF[d]: "rad" for d in config.slave_roles}}
-        plot_bode(entry, case, f"backlash pair, slave motors with the gear locked, bias "
-                               f"{', '.join(f'{d} {1e3 * b:g} mN m' for d, b in ident.bias.items())} ({pacing.value})",
-                  out / "bode_slaves.png", units=units)
-    report = {
-        **common_report(config, ident, pacing, identified, cbus),
-        "configuration": config.configuration,
-        "bias_nm": ident.bias,
-        "final_speed_rad_s": ident.speed_rad_s(config),
-        "fidelity": entry["fidelity"],
-        "passed": entry["fidelity"]["passed"],
-    }
-    write_json(out / "identification.json", {**report, "runs": [entry]})
-    return report
+    units = {**{d: "N m" for d in config.slave_roles}, **{ANGLE_OF[d]: "rad" for d in config.slave_roles}}
+    bias = ", ".join(f"{drive} {1e3 * value:g} mN m" for drive, value in ident.bias.items())
+    return write_sliding_report(args, config, ident, pacing, identified, cbus, ident.fidelity, "slaves",
+                                f"backlash pair, slave motors with the gear locked, bias {bias}", units,
+                                configuration=config.configuration, bias_nm=ident.bias,
+                                final_speed_rad_s=ident.speed_rad_s(config))
 
 
 IDENTIFICATION = Identification(add_arguments, load, describe, run_all, write_outputs)

@@ -16,14 +16,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from canwire.config import Section, load_toml
-from canwire.daemon import write_json
 from canwire.pacing import Pacing
 from controller.bus_io import ControllerBus
 from controller.fidelity import fidelity_case
 from controller.identification.config import ExcitationPlan, load_excitation_plan
-from controller.identification.report import common_report, summary, with_model_delay, write_csv
+from controller.identification.report import with_model_delay
 from controller.identification.run import Identified
-from controller.identification.sliding import SlidingExperiment, identify_sliding
+from controller.identification.sliding import SlidingExperiment, identify_sliding, write_sliding_report
 from controller.rig import Identification, StopRequested
 from controller.rigs.xy_table.config import AXES, XYControllerConfig, load_xy_controller_config, signal_scale
 from controller.rigs.xy_table.fidelity import INPUTS, OUTPUTS, SIGNAL_UNITS
@@ -115,26 +114,10 @@ def write_outputs(
     identified: list[Identified], cbus: ControllerBus,
 ) -> dict:
     """One CSV and one Bode plot of both axes."""
-    out = Path(args.out)
-    (item,) = identified
-    case = fidelity_case(ident.fidelity, config, item.operating_point)
-    entry = summary(item.response, case, item.gaps_filled, bias_pwm=ident.bias)
-    write_csv(entry, out / "frf_axes.csv")
-    if not args.no_plots:
-        from controller.identification.plot import plot_bode  # matplotlib only when plots are asked for
-
-        bias = ", ".join(f"{drive} {value:g}" for drive, value in ident.bias.items())
-        plot_bode(entry, case, f"XY table axes through the bus, sliding at bias {bias} PWM# ({pacing.value})",
-                  out / "bode_axes.png", units=SIGNAL_UNITS)
-    report = {
-        **common_report(config, ident, pacing, identified, cbus),
-        "bias_pwm": ident.bias,
-        "travel_m": ident.travel_m(config),
-        "fidelity": entry["fidelity"],
-        "passed": entry["fidelity"]["passed"],
-    }
-    write_json(out / "identification.json", {**report, "runs": [entry]})
-    return report
+    bias = ", ".join(f"{drive} {value:g}" for drive, value in ident.bias.items())
+    return write_sliding_report(args, config, ident, pacing, identified, cbus, ident.fidelity, "axes",
+                                f"XY table axes through the bus, sliding at bias {bias} PWM#", SIGNAL_UNITS,
+                                bias_pwm=ident.bias, travel_m=ident.travel_m(config))
 
 
 IDENTIFICATION = Identification(add_arguments, load, describe, run_all, write_outputs)
