@@ -114,6 +114,7 @@ def load_emulator_config(path: str | Path, period_s: float | None = None) -> Emu
         truth=tuple(_truth(name, s, kind) for name, s in top.named_sections("truth", required=False).items()),
     )
     _check_against_dbc(config, top)
+    _check_plant_inputs(config, top)
     return config
 
 
@@ -176,6 +177,10 @@ def _check_against_dbc(config: EmulatorConfig, top: Section) -> None:
             require_signal(db, t.message, t.signal)
     except ValueError as exc:
         raise ConfigError(f"{config.path}: DBC {top.values['dbc']} does not match: {exc}") from None
+
+
+def _check_plant_inputs(config: EmulatorConfig, top: Section) -> None:
+    """One drive per plant input (an optional one may be left out, and with it what only it gives)."""
     kind = RIGS[config.rig]
     driven = [d.plant_input for d in config.drives]
     required = [i for i in kind.plant_inputs if i not in kind.optional_inputs]
