@@ -90,7 +90,8 @@ def bus_map_fields(
 ) -> dict[str, Any]:
     """The BusMap part of any rig's controller config (the scenario excepted), as keywords.
     `evaluation_roles`: what the emulator-only frames may carry (default: the sensor roles' truth)."""
-    conventions, e2e = top.section("conventions"), top.section("e2e")
+    conventions = top.section("conventions").only("nmt_state_signal", "emcy_code_signal", "emcy_register_signal")
+    e2e = top.section("e2e").only("counter_signal", "crc_signal")
     db = dbc_named_by(top)
     return dict(
         path=top.path,
@@ -101,16 +102,21 @@ def bus_map_fields(
         emcy_code_signal=conventions.get("emcy_code_signal", str),
         emcy_register_signal=conventions.get("emcy_register_signal", str),
         timing=_timing(top.section("timing"), overrides),
-        bitrate=top.section("bus").positive("bitrate", int),
-        sync_message=top.section("sync").get("message", str),
-        drives={role: _drive(role, top.section("drives").section(role)) for role in drive_roles},
-        sensors={role: _signal(top.section("sensors").section(role)) for role in sensor_roles},
+        bitrate=top.section("bus").only("bitrate").positive("bitrate", int),
+        sync_message=top.section("sync").only("message").get("message", str),
+        drives={role: _drive(role, top.section("drives").only(*drive_roles).section(role)) for role in drive_roles},
+        sensors={role: _signal(top.section("sensors").only(*sensor_roles).section(role)) for role in sensor_roles},
         evaluation=_evaluation(top, sensor_roles if evaluation_roles is None else evaluation_roles),
         supervision=load_supervision(top, db, conventions.get("nmt_state_signal", str)),
     )
 
 
+TIMING_KEYS = ("period_s", "feedback_window", "lockstep_feedback_timeout_s", "stale_feedback_cycles",
+               "startup_timeout_s", "enable_timeout_cycles", "analysis_loop_delay_s")
+
+
 def _timing(s: Section, overrides: dict) -> Timing:
+    s.only(*TIMING_KEYS)
     return Timing(
         period_s=s.positive_or_override("period_s", overrides.get("period_s")),
         feedback_window=_fraction(s, "feedback_window"),
@@ -130,7 +136,9 @@ def _fraction(s: Section, key: str) -> float:
 
 
 def _drive(role: str, s: Section) -> DriveRole:
-    command, feedback = s.section("command"), s.section("feedback")
+    s.only("command", "feedback", "emcy", "heartbeat")
+    command = s.section("command").only("message", "controlword", "setpoint")
+    feedback = s.section("feedback").only("message", "statusword")
     return DriveRole(
         role=role,
         command_message=command.get("message", str),
@@ -144,6 +152,7 @@ def _drive(role: str, s: Section) -> DriveRole:
 
 
 def _signal(s: Section) -> SignalRef:
+    s.only("message", "signal")
     return SignalRef(message=s.get("message", str), signal=s.get("signal", str))
 
 

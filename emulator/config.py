@@ -81,15 +81,21 @@ class EmulatorConfig:
         return names + [t.message for t in self.truth]
 
 
+SPINE_KEYS = ("rig", "dbc", "conventions", "e2e", "timing", "sync", "drives", "sensors", "truth")
+
+
 def load_emulator_config(path: str | Path, period_s: float | None = None) -> EmulatorConfig:
-    """Read and check the emulator config; any problem raises ConfigError (one line)."""
+    """Read and check the emulator config; any problem raises ConfigError (one line), an
+    unknown key included."""
     top = load_toml(path)
     db = dbc_named_by(top)
     rig = top.choice("rig", tuple(RIGS))
     kind = RIGS[rig]
-    timing = top.section("timing")
-    e2e = top.section("e2e")
-    conventions = top.section("conventions")
+    top.only(*SPINE_KEYS, *kind.config_keys)
+    timing = top.section("timing").only("period_s", "substeps_per_period", "lockstep_command_delay_s",
+                                        "realtime_commands", "heartbeat_period_s")
+    e2e = top.section("e2e").only("counter_signal", "crc_signal")
+    conventions = top.section("conventions").only("nmt_state_signal", "emcy_code_signal", "emcy_register_signal")
     substeps = timing.positive("substeps_per_period", int)
     if substeps < MIN_SUBSTEPS:
         raise timing.error("substeps_per_period", f"must be at least {MIN_SUBSTEPS}, got {substeps}")
@@ -103,7 +109,7 @@ def load_emulator_config(path: str | Path, period_s: float | None = None) -> Emu
         lockstep_command_delay_s=timing.non_negative("lockstep_command_delay_s"),
         realtime_commands=timing.choice("realtime_commands", REALTIME_COMMAND_MODES, REALTIME_COMMAND_MODES[0]),
         heartbeat_period_s=timing.positive("heartbeat_period_s"),
-        sync_message=top.section("sync").get("message", str),
+        sync_message=top.section("sync").only("message").get("message", str),
         counter_signal=e2e.get("counter_signal", str),
         crc_signal=e2e.get("crc_signal", str),
         nmt_state_signal=conventions.get("nmt_state_signal", str),
@@ -119,7 +125,9 @@ def load_emulator_config(path: str | Path, period_s: float | None = None) -> Emu
 
 
 def _drive(name: str, s: Section, kind: RigKind) -> DriveConfig:
-    command, feedback = s.section("command"), s.section("feedback")
+    s.only("plant_input", "limit", "watchdog_cycles", "command", "feedback", "emcy", "heartbeat")
+    command = s.section("command").only("message", "controlword", "setpoint")
+    feedback = s.section("feedback").only("message", "statusword", "actual")
     return DriveConfig(
         name=name,
         plant_input=s.choice("plant_input", kind.plant_inputs),
@@ -137,6 +145,7 @@ def _drive(name: str, s: Section, kind: RigKind) -> DriveConfig:
 
 
 def _sensor(name: str, s: Section, kind: RigKind) -> SensorConfig:
+    s.only("quantity", "message", "signal", "heartbeat")
     return SensorConfig(
         name=name,
         quantity=s.choice("quantity", kind.quantities),
@@ -149,6 +158,7 @@ def _sensor(name: str, s: Section, kind: RigKind) -> SensorConfig:
 def _truth(quantity: str, s: Section, kind: RigKind) -> TruthConfig:
     if quantity not in kind.quantities:
         raise s.error("", f"truth.{quantity}: quantity must be one of {', '.join(kind.quantities)}")
+    s.only("message", "signal")
     return TruthConfig(quantity=quantity, message=s.get("message", str), signal=s.get("signal", str))
 
 

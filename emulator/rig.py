@@ -114,3 +114,6 @@ class RigKind:
     # paper's conventional configuration has one), each with the quantities that exist only
     # with that actuator (its encoder, its gear train's torque); every other input needs its drive.
     optional_inputs: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    # The emulator config's top-level keys its load_plant reads (beside the spine's): any other
+    # key there is refused, so that a misspelt one fails at start instead of being ignored.
+    config_keys: tuple[str, ...] = ("plant",)

@@ -5,8 +5,8 @@ slave motor alone (conventional), from the same code.
 Per period: each motor's velocity from its encoder counts, its reaction torque (RTOB), the
 bilateral accelerations (controller/laws/bilateral.py) with the slave side the pair's joint
 mode (controller/laws/twist.py), the twist acceleration on the twist mode, and each motor's
-torque by acceleration control (its DOB), clamped to the drives' limit. Angles and torques of both slave
-motors are taken positive in the joint's direction.
+torque by acceleration control (its DOB), clamped to the drives' limit. Angles and torques
+of both slave motors are taken positive in the joint's direction.
 """
 
 from __future__ import annotations
@@ -59,22 +59,31 @@ class BilateralLaw:
         angles = {role: measurements[ANGLE_OF[role]] for role in self.roles}
         velocities = {role: self.velocity[role].update(angles[role]) for role in self.roles}
         reactions = {role: self.reaction[role].observe(velocities[role]) for role in self.roles}
-        slaves = self.roles[1:]
-        if len(slaves) == 2:
-            joint_angle, _ = pair_to_modes(*(angles[r] for r in slaves))
-            joint_velocity, _ = pair_to_modes(*(velocities[r] for r in slaves))
-            joint_reaction, twist_reaction = pair_torques_to_modes(*(reactions[r] for r in slaves))
-        else:
-            joint_angle, joint_velocity, joint_reaction, twist_reaction = angles[slaves[0]], velocities[slaves[0]], reactions[slaves[0]], None
+        joint, twist_reaction = self._slave_joint(angles, velocities, reactions)
         master = Side(angles[MASTER], velocities[MASTER], reactions[MASTER])
-        a_master, a_joint = bilateral_accelerations(self.config.bilateral, master, Side(joint_angle, joint_velocity, joint_reaction))
-        if twist_reaction is None:
-            accelerations = {MASTER: a_master, slaves[0]: a_joint}
-        else:
-            a_twist = twist_acceleration(self.config.twist, twist_reaction, joint_reaction)
-            accelerations = {MASTER: a_master, **dict(zip(slaves, pair_from_modes(a_joint, a_twist)))}
-        self.log.append(t, reactions[MASTER], joint_reaction, twist_reaction)
+        a_master, a_joint = bilateral_accelerations(self.config.bilateral, master, joint)
+        accelerations = {MASTER: a_master, **self._slave_accelerations(a_joint, joint.reaction, twist_reaction)}
+        self.log.append(t, reactions[MASTER], joint.reaction, twist_reaction)
         return {role: self._torque(role, velocities[role], accelerations[role]) for role in self.roles}
+
+    def _slave_joint(self, angles: dict[str, float], velocities: dict[str, float],
+                     reactions: dict[str, float]) -> tuple[Side, float | None]:
+        """The slave side as the bilateral law sees it, and the pair's twist torque (None: one motor)."""
+        slaves = self.roles[1:]
+        if len(slaves) == 1:
+            (only,) = slaves
+            return Side(angles[only], velocities[only], reactions[only]), None
+        joint_angle, _ = pair_to_modes(*(angles[r] for r in slaves))
+        joint_velocity, _ = pair_to_modes(*(velocities[r] for r in slaves))
+        joint_reaction, twist_reaction = pair_torques_to_modes(*(reactions[r] for r in slaves))
+        return Side(joint_angle, joint_velocity, joint_reaction), twist_reaction
+
+    def _slave_accelerations(self, a_joint: float, joint_reaction: float, twist_reaction: float | None) -> dict[str, float]:
+        slaves = self.roles[1:]
+        if twist_reaction is None:
+            return {slaves[0]: a_joint}
+        a_twist = twist_acceleration(self.config.twist, twist_reaction, joint_reaction)
+        return dict(zip(slaves, pair_from_modes(a_joint, a_twist)))
 
     def _torque(self, role: str, velocity: float, acceleration: float) -> float:
         torque = self.control[role].torque(velocity, acceleration, self.config.command_limit)

@@ -6,4 +6,4 @@ from emulator.rig import RigKind
 from emulator.rigs.fine_stage.config import load_fine_stage_setup
 from emulator.rigs.fine_stage.rig import INPUTS, QUANTITIES, FineStageRig
 
-RIG = RigKind(INPUTS, QUANTITIES, load_fine_stage_setup, FineStageRig)
+RIG = RigKind(INPUTS, QUANTITIES, load_fine_stage_setup, FineStageRig, config_keys=("plant", "geometry"))

@@ -18,5 +18,5 @@ class FineStageSetup:
 
 def load_fine_stage_setup(top: Section) -> FineStageSetup:
     params = parameters_named_by(top, "plant", FineStagePhysicsParams.from_mapping)
-    geometry = top.section("geometry")
+    geometry = top.section("geometry").only("L_fx1", "L_fx2")
     return FineStageSetup(params, (geometry.get("L_fx1", float), geometry.get("L_fx2", float)))
