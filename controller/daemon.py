@@ -120,9 +120,14 @@ def _load(rig: ControllerRig, args: argparse.Namespace, rig_flags: dict[str, tup
         raise ConfigError(f"{args.config}: no [supervision] section: the daemon takes its jobs from the bus through it")
     for job in rig.jobs:
         if job.name in config.supervision.job_parameters:
-            missing = [p.key for p in job.parameters if p.key not in config.supervision.job_parameters[job.name]]
+            mapped = config.supervision.job_parameters[job.name]
+            missing = [p.key for p in job.parameters if p.key not in mapped]
             if missing:
                 raise ConfigError(f"{args.config}: [supervision.jobs.{job.name}] maps no signal for {', '.join(missing)}")
+            unknown = sorted(set(mapped) - {p.key for p in job.parameters})
+            if unknown:
+                raise ConfigError(f"{args.config}: [supervision.jobs.{job.name}] maps {', '.join(unknown)}, which the "
+                                  f"job does not take (it takes {', '.join(p.key for p in job.parameters) or 'none'})")
     unknown = set(config.supervision.job_parameters) - {job.name for job in rig.jobs}
     if unknown:
         raise ConfigError(f"{args.config}: [supervision.jobs] names jobs the {rig.title} does not offer: {', '.join(sorted(unknown))}")

@@ -83,8 +83,8 @@ def load_supervision(top: Section, db: cantools.database.can.Database, nmt_state
     """The `[supervision]` section, checked against the DBC; None if the config has none."""
     if "supervision" not in top.values:
         return None
-    s = top.section("supervision")
-    request, status = s.section("request"), s.section("status")
+    s = top.section("supervision").only("request", "status", "heartbeat", "status_period_s", "results_dir", "jobs")
+    request, status = s.section("request").only("message", "job"), s.section("status").only("message", *STATUS_FIELDS)
     request_message, job_signal = request.get("message", str), request.get("job", str)
     status_message = status.get("message", str)
     status_signals = {key: status.get(key, str) for key in STATUS_FIELDS}

@@ -78,6 +78,7 @@ def test_a_bad_emulator_config_fails_naming_the_file_and_the_key(tmp_path, file,
     ("controller.toml", ("[twist]", "[twisted]"), "twist: missing table"),
     ("controller_conventional.toml", ("[evaluation.wall_torque]", "[evaluation.wal_torque]"), "evaluation.wal_torque: unknown key"),
     ("controller_conventional.toml", ("input_delay_periods = 1", "input_delay_periods = -1"), "observers.input_delay_periods"),
+    ("controller_conventional.toml", ("force_gain = 1.0", "force_gain = 1.0\nforce = 2.0"), "bilateral.force: unknown key"),
 ])
 def test_a_bad_controller_config_fails_naming_the_key(tmp_path, file, edit, named):
     folder = copy_rig(tmp_path)

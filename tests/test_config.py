@@ -100,6 +100,11 @@ CASES = [
      ["feedback.actual", "unknown key"]),
     ("controller", "controller.toml", r"^\[sensors\.x_m\]$", "[sensors.z_m]\nmessage = \"XSENS_Position\"\nsignal = \"Position\"\n\n[sensors.x_m]",
      ["sensors.z_m", "unknown key"]),
+    ("controller", "controller.toml", r"^step_m = (.*)$", r"step_m = \1\nstep_mm = 0.1", ["scenario.step_mm", "unknown key"]),
+    ("controller", "controller.toml", r"^L_fx1 = (.*)$", r"L_fx1 = \1\nLfx = 0.0", ["actuation.Lfx", "unknown key"]),
+    ("controller", "controller.toml", r"^bandwidth_hz = (.*)$", r"bandwidth_hz = \1\nbandwidth = 20.0", ["loops.x.bandwidth", "unknown key"]),
+    ("controller", "controller.toml", r"^status_period_s = (.*)$", r"status_period_s = \1\nstatus_period = 0.5",
+     ["supervision.status_period", "unknown key"]),
     # unknown plant parameter (the plant file is shared, so both sides see it)
     ("emulator", "plant.toml", r"\Z", "M_x3 = 1.0\n", ["M_x3", "unknown"]),
     ("controller", "plant.toml", r"\Z", "M_x3 = 1.0\n", ["M_x3", "unknown"]),
@@ -270,3 +275,14 @@ def test_extends_cycle_is_one_line_error(tmp_path):
     with pytest.raises(ConfigError) as error:
         load_toml(tmp_path / "a.toml")
     assert "extends itself" in str(error.value) and "\n" not in str(error.value)
+
+
+def test_the_daemon_refuses_a_job_parameter_its_job_does_not_take(rig: Path) -> None:
+    from controller import daemon
+    from controller.rigs import RIGS
+
+    replace(rig / "controller.toml", r'^duration = "StepDuration".*$', 'duration = "StepDuration"\nspeed = "StepDuration"')
+    parser, rig_flags = daemon.build_parser()
+    args = parser.parse_args(["--config", str(rig / "controller.toml")])
+    with pytest.raises(ConfigError, match=r"\[supervision.jobs.step\] maps speed, which the job does not take"):
+        daemon._load(RIGS["fine_stage"], args, rig_flags)

@@ -117,6 +117,8 @@ def test_the_law_clamps_to_the_drive_limit_and_each_module_switches(config):
         (r"^radius_m = 0.01", "radius_m = 0", "scenario.radius_m"),
         (r"^command_limit = 255.0", "command_limit = 400.0", "cannot carry the command limit 400"),
         (r'^message = "XENC_Position"', 'message = "XENC_Posn"', "XENC_Posn"),
+        (r"^W_D = 0.0", "W_D = 0.0\nW_F = 1.0", "cross_coupling.W_F: unknown key"),  # a misspelt key fails
+        (r"^velocity_window = 5", "velocity_window = 5\nvelocity_windows = 3", "servo.velocity_windows: unknown key"),
     ],
 )
 def test_a_bad_xy_controller_config_fails_with_one_line(tmp_path, pattern, replacement, expected):

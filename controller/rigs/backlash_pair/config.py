@@ -71,7 +71,9 @@ def load_backlash_controller_config(path: str | Path, **overrides: Any) -> Backl
     # As seen from one slave motor: its rotor and the whole output through its gear (each motor of
     # the pair may have to carry the output alone, when the other's train is at its stop).
     slave_nominal = NominalMotor(rotor.inertia + output.inertia / ratio**2, viscous=rotor.viscous)
-    observers, bilateral, limits = top.section("observers"), top.section("bilateral"), top.section("limits")
+    observers = top.section("observers").only("cutoff_rad_s", "velocity_window", "input_delay_periods")
+    bilateral = top.section("bilateral").only("position_gain", "velocity_gain", "force_gain")
+    limits = top.section("limits").only("command_limit")
     config = BacklashControllerConfig(
         **bus_map_fields(top, drives, tuple(ANGLE_OF[d] for d in drives), overrides, evaluation),
         scenario=_scenario(top.section("scenario")),
@@ -113,6 +115,7 @@ def _periods(s: Section, key: str) -> int:
 
 
 def _scenario(s: Section) -> TeleoperationScenario:
+    s.only("duration_s", "steady_window_s")
     scenario = TeleoperationScenario(s.positive("duration_s"), s.positive("steady_window_s"))
     if scenario.steady_window_s >= scenario.duration_s:
         raise s.error("steady_window_s", f"must be shorter than duration_s ({scenario.duration_s:g} s)")

@@ -59,7 +59,7 @@ def load_controller_config(path: str | Path, **overrides: float | str) -> Contro
         scenario=_scenario(top.section("scenario"), overrides),
         model=parameters_named_by(top, "plant", FineStageModelParams.from_mapping),
         actuation=_actuation(top.section("actuation"), overrides),
-        loop_x=_loop(top.section("loops").section("x"), "x"),
+        loop_x=_loop(top.section("loops").only("x", "theta_y").section("x"), "x"),
         loop_theta=_loop(top.section("loops").section("theta_y"), "theta"),
     )
     limits = {"f_x1": config.loop_x.limit, "f_x2": config.loop_x.limit, "tau_y": config.loop_theta.limit}
@@ -68,6 +68,7 @@ def load_controller_config(path: str | Path, **overrides: float | str) -> Contro
 
 
 def _actuation(s: Section, overrides: dict) -> Actuation:
+    s.only("L_fx1", "L_fx2", "decoupling", "L_fx", "precompensator_physical_L_fx")
     return Actuation(
         L_fx1=s.get("L_fx1", float),
         L_fx2=s.get("L_fx2", float),
@@ -79,6 +80,7 @@ def _actuation(s: Section, overrides: dict) -> Actuation:
 
 def _loop(s: Section, name: str) -> LoopConfig:
     damping, ratio = DEFAULT_POLE_PATTERNS[name]
+    s.only("bandwidth_hz", "limit", "damping", "real_pole_ratio")
     return LoopConfig(
         bandwidth_hz=s.positive("bandwidth_hz"),
         limit=s.positive("limit"),
@@ -88,6 +90,7 @@ def _loop(s: Section, name: str) -> LoopConfig:
 
 
 def _scenario(s: Section, overrides: dict) -> StepScenario:
+    s.only("step_m", "step_at_s", "duration_s", "x_settle_band", "theta_settle_band_rad")
     return StepScenario(
         step_m=s.get("step_m", float),
         step_at_s=s.get("step_at_s", float),

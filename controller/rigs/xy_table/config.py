@@ -49,7 +49,7 @@ class XYControllerConfig(BusMap):
 def load_xy_controller_config(path: str | Path, **overrides: Any) -> XYControllerConfig:
     """Overrides: alpha, cross_coupling (bool), cross_coupling_factor, feedrate_m_min, period_s."""
     top = load_toml(path)
-    servo = top.section("servo")
+    servo = top.section("servo").only("damping", "command_limit", "velocity_window")
     plant_values = parameters_named_by(top, "plant", lambda values: values)
     config = XYControllerConfig(
         **bus_map_fields(top, DRIVE_ROLES, SENSOR_ROLES, overrides),
@@ -88,6 +88,7 @@ def _band(top: Section, values: Mapping[str, Any]) -> float:
 
 
 def _alpha(s: Section, overrides: Mapping[str, Any]) -> float:
+    s.only("alpha")
     alpha = overrides.get("alpha")
     alpha = s.get("alpha", float) if alpha is None else float(alpha)
     if not 0.0 <= alpha <= 1.0:
@@ -96,6 +97,7 @@ def _alpha(s: Section, overrides: Mapping[str, Any]) -> float:
 
 
 def _cross_coupling(s: Section, overrides: Mapping[str, Any]) -> CrossCouplingGains | None:
+    s.only("enabled", "W_P", "W_I", "W_D", "gain_factor")
     enabled = overrides.get("cross_coupling")
     if not (s.get("enabled", bool) if enabled is None else enabled):
         return None
@@ -105,6 +107,7 @@ def _cross_coupling(s: Section, overrides: Mapping[str, Any]) -> CrossCouplingGa
 
 
 def _scenario(s: Section, overrides: Mapping[str, Any]) -> ContourScenario:
+    s.only("radius_m", "feedrate_m_min", "revolutions")
     radius = s.positive("radius_m")
     feedrate = float(overrides.get("feedrate_m_min") or s.positive("feedrate_m_min")) / 60.0
     revolutions = s.positive("revolutions")
