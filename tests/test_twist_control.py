@@ -1,12 +1,12 @@
 """Twist control keeps both gear trains of the backlash pair engaged (paper 001); one slave motor
 alone lets the backlash open at every reversal.
 
-An in-process closed loop at 1 kHz, with no bus yet (the rig through the bus is the next step
-of issue 12): the controller's shared laws (observers, bilateral, twist) against the emulator's
-geared-joint physics, velocities from encoder counts, each torque held over its period. The
-operator holds the direct-drive master through a spring-damper to a sinusoid. The parameters are
-chosen, not the paper's (its Table 3 was lost): a small DC motor on a 43:1 gearhead with half a
-degree of play at the output.
+An in-process closed loop at 1 kHz, no bus and no delay: the controller's shared laws
+(observers, bilateral, twist) against the emulator's geared-joint physics, velocities from
+encoder counts, each torque held over its period. The operator holds the direct-drive master
+through a spring-damper to a sinusoid. The parameters are chosen, not the paper's (its Table 3
+was lost), the same as rigs/backlash_pair/plant.toml's; the rig through the bus, with a period
+of command delay, is tests/test_backlash_rig.py.
 """
 
 from __future__ import annotations
