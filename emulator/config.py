@@ -75,9 +75,13 @@ class EmulatorConfig:
     def rx_messages(self) -> list[str]:
         return [self.sync_message] + [d.command_message for d in self.drives]
 
+    def heartbeat_messages(self) -> list[str]:
+        """One per node: a sensor on a drive's node (its encoder) shares the drive's heartbeat."""
+        return list(dict.fromkeys([d.heartbeat_message for d in self.drives] + [s.heartbeat_message for s in self.sensors]))
+
     def tx_messages(self) -> list[str]:
-        names = [m for d in self.drives for m in (d.feedback_message, d.emcy_message, d.heartbeat_message)]
-        names += [m for s in self.sensors for m in (s.message, s.heartbeat_message)]
+        names = [m for d in self.drives for m in (d.feedback_message, d.emcy_message)]
+        names += [s.message for s in self.sensors] + self.heartbeat_messages()
         return names + [t.message for t in self.truth]
 
 
@@ -179,7 +183,7 @@ def _check_against_dbc(config: EmulatorConfig, top: Section) -> None:
             _require_range(db, d.feedback_message, d.actual_signal, d.limit)
             require_signal(db, d.emcy_message, config.emcy_code_signal)
             require_signal(db, d.emcy_message, config.emcy_register_signal)
-        for name in [d.heartbeat_message for d in config.drives] + [s.heartbeat_message for s in config.sensors]:
+        for name in config.heartbeat_messages():
             require_signal(db, name, config.nmt_state_signal)
         for s in config.sensors:
             require_signal(db, s.message, s.signal)

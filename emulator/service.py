@@ -247,9 +247,7 @@ class EmulatorService:
             self._send_heartbeats(NMT_OPERATIONAL)
 
     def _send_heartbeats(self, nmt_state: int) -> None:
-        for name in [d.heartbeat_message for d in self.config.drives] + [
-            s.heartbeat_message for s in self.config.sensors
-        ]:
+        for name in self.config.heartbeat_messages():
             self._send(name, {self.config.nmt_state_signal: nmt_state})
 
     # ---- time ----------------------------------------------------------------------

@@ -232,3 +232,18 @@ def test_the_locked_gear_identified_through_the_bus_matches_its_model_and_not_th
     rotor_alone_db = -20 * math.log10(1.1e-6 * (2 * math.pi) ** 2)
     for pair in table["pairs"].values():
         assert pair["mag_db"][one_hertz] < rotor_alone_db - 5.0
+
+
+def test_each_node_sends_one_heartbeat_though_its_encoder_shares_it():
+    """A drive and its motor encoder are one node (one heartbeat), as on a real drive."""
+    from collections import Counter
+
+    from test_emulator_service import Node
+
+    node = Node(load_emulator_config(RIG / "emulator.toml"))
+    try:
+        node.service._send_heartbeats(0)
+        ids = Counter(frame.arbitration_id for frame in node.drain().frames)
+    finally:
+        node.close()
+    assert ids == {0x701: 1, 0x702: 1, 0x703: 1}
