@@ -20,7 +20,7 @@ from pathlib import Path
 
 from canwire.bus import LEAN_INTERFACE
 from canwire.daemon import finite_non_negative, positive
-from launcher.host import HostError, bus_arguments, run_one_job
+from launcher.host import HostError, bus_arguments, keep_plot_and_trace, run_one_job
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "backlash_pair"
 JOB_TIMEOUT_S = 900.0
@@ -130,10 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         except HostError as exc:
             raise SystemExit(f"canrig run backlash: {case.name}: {exc}") from None
         (out / f"{case.name}.json").write_text(json.dumps(results, indent=2) + "\n")
-        folder = Path(results["folder"])
-        for name, suffix in (("plot.png", ".png"), ("trace.csv", ".csv")):
-            if (folder / name).exists():
-                (out / (case.name + suffix)).write_bytes((folder / name).read_bytes())
+        keep_plot_and_trace(results, out, case.name)
         rows.append(table_row(case, results))
         print(f"canrig run backlash: {results['verdict']}", file=sys.stderr, flush=True)
     (out / "backlash_table.json").write_text(json.dumps(rows, indent=2) + "\n")

@@ -23,7 +23,6 @@ from launcher.host import HostError
 PERIODS_S = (0.0005, 0.001, 0.002)
 DELAYS_PERIODS = (0, 1, 2, 3, 4)
 HELD_TRACKING_RAD = 0.3  # a tenth of the operator's 3 rad: beyond it the slave no longer follows
-TORQUE_LIMIT_NM = 0.25  # rigs/backlash_pair's drives (a point at the limit is saturated, not controlled)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -46,7 +45,8 @@ def point(args: argparse.Namespace, case: Case, period_s: float, delay: int, out
     m = results.get("metrics")
     if not m:
         return {**row, "held": False, "failure": f"no metrics ({results['outcome']}: {results.get('reason', '')})"}
-    saturated = max(m["motor_torque_peak_nm"].values()) >= TORQUE_LIMIT_NM - 1e-9
+    # a point at the drives' limit is saturated, not controlled
+    saturated = max(m["motor_torque_peak_nm"].values()) >= results["design"]["command_limit_nm"] - 1e-9
     tracking = m["tracking_error_rad"]["peak"]
     return {**row, "held": results["outcome"] == "completed" and tracking < HELD_TRACKING_RAD and not saturated,
             "tracking_error_peak_rad": tracking, "backlash_error_peak_rad": m["backlash_error_rad"]["peak"],

@@ -300,6 +300,14 @@ class Daemons:
         return self.results_dir / f"{counter:03d}_{job}"
 
 
+def keep_plot_and_trace(results: dict, out: Path, stem: str) -> None:
+    """Copy a job's plot.png and trace.csv from its folder to out/<stem>.png and .csv, where it wrote them."""
+    folder = Path(results["folder"])
+    for name, suffix in (("plot.png", ".png"), ("trace.csv", ".csv")):
+        if (folder / name).exists():
+            (out / (stem + suffix)).write_bytes((folder / name).read_bytes())
+
+
 def run_one_job(out: Path, tag: str, emulator_args: list[str], controller_config: str | Path, controller_args: list[str],
                 bus_args: list[str], job: str, timeout_s: float, **parameters: Any) -> tuple[dict, Status]:
     """A fresh pair of daemons, one job, its results (results.json of its folder) and its final status."""

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from canwire.bus import LEAN_INTERFACE
 from canwire.daemon import finite_non_negative, positive
-from launcher.host import HostError, bus_arguments, run_one_job
+from launcher.host import HostError, bus_arguments, keep_plot_and_trace, run_one_job
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "fine_stage"
 PAPER_L_FX = (0.0, 0.033, 0.051)  # CoR-driven, between, CoG-driven (paper 000, section 5)
@@ -54,10 +54,7 @@ def run_one(args: argparse.Namespace, L_fx: float, out: Path) -> dict:
     except HostError as exc:
         raise SystemExit(f"canrig run step: L_fx = {L_fx}: {exc}") from None
     (out / f"step_{tag}.json").write_text(json.dumps(results, indent=2, sort_keys=True) + "\n")
-    folder = Path(results["folder"])
-    for name, target in (("plot.png", f"step_{tag}.png"), ("trace.csv", f"step_{tag}.csv")):
-        if (folder / name).exists():
-            (out / target).write_bytes((folder / name).read_bytes())
+    keep_plot_and_trace(results, out, f"step_{tag}")
     return results
 
 

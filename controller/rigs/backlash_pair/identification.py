@@ -37,7 +37,7 @@ class GearIdentificationConfig(ExcitationPlan):
 
     def speed_rad_s(self, config: BacklashControllerConfig) -> dict[str, float]:
         """Each experiment's final motor speed: the bias less the output's Coulomb friction over b."""
-        inertia, viscous = locked_inertia_and_viscous(config)
+        _, viscous = locked_inertia_and_viscous(config)
         return {drive: (bias - config.output.coulomb / config.ratio) / viscous for drive, bias in self.bias.items()}
 
 
