@@ -11,7 +11,8 @@ shared machine:
 - lockstep: the same run as fast as the two processes go, its real-time factor;
 - both canrig runs again with both daemons' --busy-poll-us (default 400 us; 0 skips them).
 Each run gives the CPU it used, per process, as a fraction of one core (busy-polling buys its
-latency with that CPU). The issue's targets (issue 11) are printed beside the figures as met or not.
+latency with that CPU), and the share of the machine's CPU the hypervisor stole meanwhile (on a
+VM a stolen vCPU stalls a loop for milliseconds: the tails are then the host's, not ours). The issue's targets (issue 11) are printed beside the figures as met or not.
 
     canrig benchmark [--period 0.001] [--realtime-seconds 60] [--interface udp_multicast ...] [--json]
 """
@@ -116,6 +117,26 @@ def run_pair(bus_config: dict, pacing: str, args: argparse.Namespace, duration: 
     return results, json.loads(emulator_json.read_text()), cpu_while_running(samples)
 
 
+def machine_steal_s() -> float | None:
+    """CPU seconds the hypervisor has taken from this machine's vCPUs since boot (the `steal`
+    column of /proc/stat); None where the kernel does not count it."""
+    try:
+        fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def stolen_fraction(run: Callable[[], dict]) -> dict:
+    """run()'s figures with the share of the machine's CPU time stolen meanwhile: on a VM a
+    stolen vCPU stops both daemons' loops for milliseconds, which no code of ours can cut."""
+    steal0, t0 = machine_steal_s(), time.monotonic()
+    figures = run()
+    steal1, elapsed = machine_steal_s(), time.monotonic() - t0
+    stolen = None if steal0 is None or steal1 is None else (steal1 - steal0) / (elapsed * (os.cpu_count() or 1))
+    return {**figures, "stolen_fraction": stolen}
+
+
 def cpu_while_running(samples: list[tuple[float, dict[str, float]]]) -> dict[str, float | None]:
     """Each process's CPU from the job's first running status to its last (a status period
     apart at best), as a fraction of one core."""
@@ -183,13 +204,13 @@ def verdicts(floor: dict, realtime: dict, lockstep: dict) -> dict[str, bool | No
 def measure_transport(interface: str | None, args: argparse.Namespace, workdir: Path) -> dict:
     name = resolve_bus_config(interface)["interface"]
     print(f"canrig benchmark: {name}: floor loop, {args.realtime_seconds:g} s", file=sys.stderr, flush=True)
-    floor = floor_loop(bus_config_for(interface), args.period, args.realtime_seconds)
+    floor = stolen_fraction(lambda: floor_loop(bus_config_for(interface), args.period, args.realtime_seconds))
     runs = {}
     for poll_us in [0.0] + ([args.busy_poll_us] if args.busy_poll_us else []):
         label = f"canrig, busy-poll {poll_us:g} us" if poll_us else "canrig"
         print(f"canrig benchmark: {name}: {label}: realtime run, {args.realtime_seconds:g} s", file=sys.stderr, flush=True)
-        realtime = realtime_figures(*run_pair(bus_config_for(interface), "realtime", args, args.realtime_seconds,
-                                              workdir, poll_us))
+        realtime = stolen_fraction(lambda: realtime_figures(*run_pair(
+            bus_config_for(interface), "realtime", args, args.realtime_seconds, workdir, poll_us)))
         print(f"canrig benchmark: {name}: {label}: lockstep run, {args.lockstep_seconds:g} simulated s",
               file=sys.stderr, flush=True)
         lockstep = lockstep_figures(*run_pair(bus_config_for(interface), "lockstep", args, args.lockstep_seconds,
@@ -233,6 +254,11 @@ def cpu_text(cpu: dict) -> str:
     return " / ".join("n/a" if value is None else f"{100 * value:.0f}" for value in cpu.values()) + " %"
 
 
+def stolen_text(figures: dict) -> str:
+    stolen = figures.get("stolen_fraction")
+    return "n/a" if stolen is None else f"{100 * stolen:.1f} %"
+
+
 def transport_table(t: dict) -> list[str]:
     floor, runs = t["floor"], list(t["canrig"].items())
 
@@ -249,6 +275,8 @@ def transport_table(t: dict) -> list[str]:
     rows.append(row("busy: SYNC sent to commands sent p50 / p99", p50_p99(floor["busy_s"]), lambda r: p50_p99(r["realtime"]["busy_s"])))
     rows.append(row("CPU, % of a core: controller / emulator side", cpu_text(floor["cpu_fraction"]),
                     lambda r: cpu_text(r["realtime"]["cpu_fraction"])))
+    rows.append(row("CPU stolen by the hypervisor, % of the machine", stolen_text(floor),
+                    lambda r: stolen_text(r["realtime"])))
     rows.append("  critical path, per cycle p50 / p99:")
     for name in runs[0][1]["realtime"]["links"]:
         rows.append(f"    {name:<42} {'':>18}" + "".join(f"   {p50_p99(run['realtime']['links'][name]):>24}" for _, run in runs))
