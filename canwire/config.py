@@ -174,3 +174,11 @@ def parameters_named_by(top: Section, key: str, build: Callable[[Mapping[str, An
         return build(parameters.values)
     except ValueError as exc:
         raise ConfigError(f"{parameters.path}: {exc}") from None
+
+
+def synchronous_transmission_type(s: Section, key: str) -> int:
+    """A CiA 301 synchronous transmission type, 1-240 (every n-th SYNC); 1 if absent."""
+    n = s.get(key, int, 1)
+    if not 1 <= n <= 240:
+        raise s.error(key, f"must be a synchronous transmission type, 1-240 (every n-th SYNC), got {n}")
+    return n

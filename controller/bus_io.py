@@ -51,6 +51,12 @@ class ControllerBus:
         for role, ref in config.evaluation.items():
             self._route[ref.message] = self._value_handler("evaluation", role, ref.signal)
         self.heartbeats: dict[str, int] = {}  # role -> last NMT state
+        # Drives answering every n-th SYNC (a TPDO transmission type n > 1): each one's last answer
+        # counts for n cycles; `cycle` counts this bus's cycles (end_of_cycle).
+        self.cycle = 0
+        self._slow_drives = {role: d.tpdo_transmission_type for role, d in config.drives.items()
+                             if d.tpdo_transmission_type > 1}
+        self._heard_at: dict[str, int] = {}
         # The daemon's supervisory side: requests from a host (valid ones as Rx, rejected ones as
         # the RxError), nodes that announced a boot-up, and what runs after every cycle.
         self.requests: list[Rx | RxError] = []
@@ -74,6 +80,8 @@ class ControllerBus:
         frames = []
         for role, (controlword, setpoint) in commands.items():
             d = self.config.drives[role]
+            if self.cycle % d.rpdo_transmission_type:
+                continue  # an RPDO every n-th SYNC: not this cycle
             signals = {d.controlword_signal: controlword, d.setpoint_signal: setpoint}
             frames.append(self.codec.encode(d.command_message, signals))
         try:
@@ -93,6 +101,7 @@ class ControllerBus:
         critical path from SYNC to the commands."""
         for hook in self.cycle_hooks:
             hook()
+        self.cycle += 1
 
     def _send(self, frame: can.Message) -> None:
         try:
@@ -153,9 +162,17 @@ class ControllerBus:
             self._route[decoded.name](feedback, decoded)
 
     def is_complete(self, feedback: CycleFeedback) -> bool:
-        return len(feedback.statuswords) == len(self.config.drives) and len(feedback.sensors) == len(
-            self.config.sensors
-        )
+        return not self.missing(feedback)
+
+    def missing(self, feedback: CycleFeedback) -> list[str]:
+        """The drive and sensor roles this cycle lacks: a drive that answers every n-th SYNC
+        only once its last answer is more than n cycles old."""
+        missing = [r for r in self.config.drives if r not in feedback.statuswords and not self._heard_lately(r)]
+        return missing + [r for r in self.config.sensors if r not in feedback.sensors]
+
+    def _heard_lately(self, role: str) -> bool:
+        period = self._slow_drives.get(role)
+        return period is not None and role in self._heard_at and self.cycle - self._heard_at[role] <= period
 
     def _on_rejected(self, frame: can.Message, error: RxError) -> None:
         if (frame.arbitration_id, frame.is_extended_id) == self._request_id:
@@ -174,6 +191,7 @@ class ControllerBus:
     def _statusword_handler(self, role: str, signal: str) -> Callable[[CycleFeedback, Rx], None]:
         def handle(feedback: CycleFeedback, rx: Rx) -> None:
             feedback.statuswords[role] = int(rx.signals[signal])
+            self._heard_at[role] = self.cycle
 
         return handle
 

@@ -10,7 +10,7 @@ from typing import Any, Protocol
 import cantools
 
 from canwire.codec import message_by_name, require_e2e, require_signal
-from canwire.config import ConfigError, Section, dbc_named_by
+from canwire.config import ConfigError, Section, dbc_named_by, synchronous_transmission_type
 from controller.supervision import SupervisionMap, load_supervision
 
 @dataclass(frozen=True)
@@ -23,6 +23,9 @@ class DriveRole:
     statusword_signal: str
     emcy_message: str
     heartbeat_message: str
+    # CiA 301 synchronous transmission types: commanded (RPDO) and answering (TPDO) every n-th SYNC.
+    rpdo_transmission_type: int = 1
+    tpdo_transmission_type: int = 1
 
 
 @dataclass(frozen=True)
@@ -136,7 +139,7 @@ def _fraction(s: Section, key: str) -> float:
 
 
 def _drive(role: str, s: Section) -> DriveRole:
-    s.only("command", "feedback", "emcy", "heartbeat")
+    s.only("command", "feedback", "emcy", "heartbeat", "rpdo_transmission_type", "tpdo_transmission_type")
     command = s.section("command").only("message", "controlword", "setpoint")
     feedback = s.section("feedback").only("message", "statusword")
     return DriveRole(
@@ -148,6 +151,8 @@ def _drive(role: str, s: Section) -> DriveRole:
         statusword_signal=feedback.get("statusword", str),
         emcy_message=s.get("emcy", str),
         heartbeat_message=s.get("heartbeat", str),
+        rpdo_transmission_type=synchronous_transmission_type(s, "rpdo_transmission_type"),
+        tpdo_transmission_type=synchronous_transmission_type(s, "tpdo_transmission_type"),
     )
 
 

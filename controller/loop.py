@@ -280,7 +280,7 @@ class ControlLoop:
             if all(is_disabled(s) for s in self._statuses.values()):
                 log.info("all drives disabled")
                 return
-            if give_up_when_silent and not feedback.statuswords:
+            if give_up_when_silent and all(r in self.bus.missing(feedback) for r in self.config.drives):
                 self._cycle(self._disable_voltage_commands, wait_s=self.period)
                 log.warning("no drive answers: voltage removed without confirmation")
                 return
@@ -402,8 +402,7 @@ class ControlLoop:
         self.emergencies.extend(feedback.emergencies)
 
     def _missing(self, feedback: CycleFeedback) -> list[str]:
-        missing = [r for r in self.config.drives if r not in feedback.statuswords]
-        return missing + [r for r in self.config.sensors if r not in feedback.sensors]
+        return self.bus.missing(feedback)
 
     def _status_text(self) -> str:
         return ", ".join(f"{r}={s.value}" for r, s in self._statuses.items())

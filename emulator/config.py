@@ -9,7 +9,7 @@ from typing import Any
 import cantools
 
 from canwire.codec import message_by_name, require_e2e, require_signal
-from canwire.config import ConfigError, Section, dbc_named_by, load_toml
+from canwire.config import ConfigError, Section, dbc_named_by, load_toml, synchronous_transmission_type
 from emulator.rig import RigKind
 from emulator.rigs import RIGS
 
@@ -33,6 +33,10 @@ class DriveConfig:
     actual_signal: str
     emcy_message: str
     heartbeat_message: str
+    # CiA 301 synchronous transmission types: the drive takes a command (RPDO) and answers (TPDO)
+    # every n-th SYNC (1: every SYNC), for nodes slower than the loop on a bus it must share.
+    rpdo_transmission_type: int = 1
+    tpdo_transmission_type: int = 1
 
 
 @dataclass(frozen=True)
@@ -129,7 +133,8 @@ def load_emulator_config(path: str | Path, period_s: float | None = None) -> Emu
 
 
 def _drive(name: str, s: Section, kind: RigKind) -> DriveConfig:
-    s.only("plant_input", "limit", "watchdog_cycles", "command", "feedback", "emcy", "heartbeat")
+    s.only("plant_input", "limit", "watchdog_cycles", "command", "feedback", "emcy", "heartbeat",
+           "rpdo_transmission_type", "tpdo_transmission_type")
     command = s.section("command").only("message", "controlword", "setpoint")
     feedback = s.section("feedback").only("message", "statusword", "actual")
     return DriveConfig(
@@ -145,6 +150,8 @@ def _drive(name: str, s: Section, kind: RigKind) -> DriveConfig:
         actual_signal=feedback.get("actual", str),
         emcy_message=s.get("emcy", str),
         heartbeat_message=s.get("heartbeat", str),
+        rpdo_transmission_type=synchronous_transmission_type(s, "rpdo_transmission_type"),
+        tpdo_transmission_type=synchronous_transmission_type(s, "tpdo_transmission_type"),
     )
 
 

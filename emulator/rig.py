@@ -54,6 +54,11 @@ class TickedRig:
         """The quantities the rig's sensors see now."""
         raise NotImplementedError
 
+    def drive_actual(self, drive: str) -> float:
+        """What a drive's feedback reports as its actual value: by default its output (a torque
+        or force drive's setpoint as applied); a position-mode drive reports its encoder."""
+        return self.drives[drive].output()
+
     # ---- the shared part -----------------------------------------------------------------
 
     @property

@@ -68,6 +68,8 @@ class EmulatorService:
         )
         self.command_delay_s = config.lockstep_command_delay_s if command_delay_s is None else command_delay_s
         self._drive_of_command = {d.command_message: d for d in config.drives}
+        # Drives commanded at every SYNC: once all of these are in, no command of this cycle is due.
+        self._every_sync_drives = {d.name for d in config.drives if d.rpdo_transmission_type == 1}
         self._counts_layouts = {(n.message, n.signal): self._counts_layout(n.message, n.signal)
                                 for n in (*config.sensors, *config.truth)}
         self._t0 = clock()
@@ -165,7 +167,7 @@ class EmulatorService:
         if self._last_sync_t is None or not self.integrate_ahead:
             return self.rig.t
         period = self.config.period_s
-        all_commanded = len(self._commanded_since_sync) == len(self.config.drives)
+        all_commanded = self._every_sync_drives <= self._commanded_since_sync
         if self.pacing is Pacing.LOCKSTEP:
             if all_commanded or self.command_delay_s >= period:
                 return self._last_sync_t + period
@@ -193,7 +195,8 @@ class EmulatorService:
         dearest item of a cycle on a VM), for the price of encoding the truth first."""
         values = sample.values
         frames = [self._counts_frame(s.message, s.signal, values[s.quantity]) for s in self.config.sensors]
-        frames += [self._drive_feedback_frame(d) for d in self.config.drives]
+        frames += [self._drive_feedback_frame(d) for d in self.config.drives
+                   if self.sync_count % d.tpdo_transmission_type == 0]  # a TPDO every n-th SYNC
         frames += [self._counts_frame(t.message, t.signal, values[t.quantity]) for t in self.config.truth]
         first = self.clock()
         self._send_burst(frames)
@@ -210,7 +213,8 @@ class EmulatorService:
 
     def _drive_feedback_frame(self, drive_config: DriveConfig) -> can.Message:
         drive = self.rig.drives[drive_config.name]
-        signals = {drive_config.statusword_signal: drive.statusword(), drive_config.actual_signal: drive.output()}
+        signals = {drive_config.statusword_signal: drive.statusword(),
+                   drive_config.actual_signal: self.rig.drive_actual(drive_config.name)}
         return self.codec.encode(drive_config.feedback_message, signals)
 
     def _counts_frame(self, message: str, signal: str, value: float) -> can.Message:
@@ -266,7 +270,7 @@ class EmulatorService:
             return 0.0 if polling else 0.05
         if self.busy_poll_s > 0 and self._last_sync_wall is not None:
             now = self._wall_t()
-            awaiting_commands = len(self._commanded_since_sync) < len(self.config.drives)
+            awaiting_commands = not self._every_sync_drives <= self._commanded_since_sync
             if awaiting_commands and now - self._last_sync_wall < self.busy_poll_s:
                 return 0.0  # the commands follow the answers within the controller's compute
             until_poll = self._last_sync_wall + self.config.period_s - self.busy_poll_s - now

@@ -8,6 +8,7 @@ finds a rig only through `RIGS`; a rig imports the spine, never another rig.
 from __future__ import annotations
 
 from emulator.rig import RigKind
-from emulator.rigs import backlash_pair, fine_stage, xy_table
+from emulator.rigs import backlash_pair, dual_stage, fine_stage, xy_table
 
-RIGS: dict[str, RigKind] = {"fine_stage": fine_stage.RIG, "xy_table": xy_table.RIG, "backlash_pair": backlash_pair.RIG}
+RIGS: dict[str, RigKind] = {"fine_stage": fine_stage.RIG, "xy_table": xy_table.RIG, "backlash_pair": backlash_pair.RIG,
+                          "dual_stage": dual_stage.RIG}

@@ -89,6 +89,10 @@ class PiezoStack:
         self.hysteresis = 0.0  # H, m
         self._voltage = 0.0
 
+    @property
+    def voltage(self) -> float:
+        return self._voltage
+
     def set_voltage(self, volts: float) -> None:
         """A new amplifier output; the hysteresis follows the step at once (rate-independent)."""
         bw = self.params.hysteresis
@@ -130,6 +134,7 @@ class CoarseAxis:
         self.carriage = 0.0  # m, what the link's joint sees
         self._integral = 0.0  # of the position error, m s
         self.at_limit = False
+        self.enabled = True  # False: the drive's loops are off and the screw holds the carriage
 
     def measured(self) -> float:
         """The drive's position feedback: the nut on the encoder's grid."""
@@ -137,6 +142,9 @@ class CoarseAxis:
         return round(self.nut / step) * step
 
     def advance(self, n_ticks: int) -> None:
+        if not self.enabled:  # a ball screw does not back-drive: nothing moves
+            self.speed, self._integral, self.target = 0.0, 0.0, self.nut
+            return
         p = self.params
         half_stroke, half_play = 0.5 * p.stroke, 0.5 * p.play
         for _ in range(n_ticks):
