@@ -113,12 +113,23 @@ class ControllerBus:
     # ---- in ------------------------------------------------------------------------
 
     def collect(self, deadline: float, clock: Callable[[], float]) -> CycleFeedback:
-        """Receive until every drive and sensor has answered, or the clock passes `deadline`."""
+        """Receive until every drive and sensor has answered, or the clock passes `deadline`.
+
+        A drive answering every n-th SYNC is waited for only when its answer is overdue (more
+        than n cycles old): which SYNC it answers is its own count. Its answer travels in the
+        burst of the answers that are awaited, so what already arrived is taken too."""
         feedback = CycleFeedback()
-        self._receive_until(feedback, self.is_complete, deadline, clock)
+        self._receive_until(feedback, lambda fb: not self._awaited(fb), deadline, clock)
         if self.is_complete(feedback):
             feedback.complete_at = clock()
+        if self._slow_drives:
+            while (frame := self.bus.recv(timeout=0)) is not None:
+                self.receive(frame, feedback)
         return feedback
+
+    def _awaited(self, feedback: CycleFeedback) -> list[str]:
+        """The roles `collect` still waits for (a slow drive never heard is not waited for)."""
+        return [r for r in self.missing(feedback) if r not in self._slow_drives or r in self._heard_at]
 
     def collect_evaluation(self, feedback: CycleFeedback, deadline: float, clock: Callable[[], float]) -> None:
         """After the commands went out: wait for this cycle's evaluation frames too."""

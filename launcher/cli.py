@@ -38,6 +38,7 @@ JOBS: dict[str, Command] = {
     "identify": Command("launcher.identify", "any rig: identify the frequency response through the bus, passed or failed against the model"),
     "friction-id": Command("launcher.friction_id", "XY table: stiction and Coulomb friction per axis and direction"),
     "backlash": Command("launcher.backlash", "backlash pair: free motion and contact, conventional and proposed (a fresh daemon pair each), the table"),
+    "dual-stage": Command("launcher.dual_stage", "dual stage: fine steps per axis with one and two periods of delay, a 1 mm move, gain scheduling over poses (--schedule)"),
     "backlash-sweep": Command("launcher.backlash_sweep", "backlash pair: command delay 0-4 periods x control period 0.5-2 ms, where each configuration loses stability"),
 }
 

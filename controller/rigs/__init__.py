@@ -11,9 +11,10 @@ from pathlib import Path
 
 from canwire.config import load_toml
 from controller.rig import ControllerRig
-from controller.rigs import backlash_pair, fine_stage, xy_table
+from controller.rigs import backlash_pair, dual_stage, fine_stage, xy_table
 
-RIGS: dict[str, ControllerRig] = {"fine_stage": fine_stage.RIG, "xy_table": xy_table.RIG, "backlash_pair": backlash_pair.RIG}
+RIGS: dict[str, ControllerRig] = {"fine_stage": fine_stage.RIG, "xy_table": xy_table.RIG, "backlash_pair": backlash_pair.RIG,
+                               "dual_stage": dual_stage.RIG}
 DEFAULT_RIG = "fine_stage"  # a controller config without a `rig` key is the fine stage's
 
 
