@@ -7,9 +7,12 @@ over the bus one after the other:
   has brought the platform to done: overshoot and 2 % settling against the paper's
   2.66 / 4.69 / 6.12 % and 16 / 22 / 10 ms; with no command delay (the loop the design
   assumed), the emulator's one period (CANopen's synchronous PDOs) and one period more (what
-  the bus does to the loop);
+  the bus does to the loop); and with the stacks' hysteresis on (emulator_hysteresis.toml);
 - a 1 mm move in x: when the supervisor switched to fine and to done, what the coarse stage
   alone had reached, from when the error stayed within 0.1 um;
+- the circle of section 4.3.2 at alpha = 0, 45 and -45 deg (the config's radius and the
+  paper's 6 mm/min): the contour error against the paper's 0.3 um, the tilt error at the
+  platform's edge against its 0.9 um;
 - with --schedule, gain scheduling on and off over nine poses (x at -2, 0, 2 mm by alpha at
   -45, 0, 45 deg: the two pose factors of the paper's L9 array), a step per axis at each.
 It prints the tables the README quotes and keeps every job's results and trace. It imports
@@ -32,6 +35,7 @@ RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "dual_stage"
 JOB_TIMEOUT_S = 600.0
 AXES = ("x", "y", "alpha")
 PAPER_STEP = {"x": (2.66, 0.016), "y": (4.69, 0.022), "alpha": (6.12, 0.010)}  # overshoot %, settling s (Fig. 13)
+CIRCLE_TILTS_DEG = (0.0, 45.0, -45.0)
 POSES = tuple((x, alpha) for x in (-2e-3, 0.0, 2e-3) for alpha in (-45.0, 0.0, 45.0))
 
 
@@ -45,10 +49,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run_case(args: argparse.Namespace, out: Path, tag: str, jobs: list[tuple[str, dict]],
-             delay_periods: int = 1) -> list[dict]:
+             delay_periods: int = 1, emulator: str = "emulator.toml") -> list[dict]:
     """One daemon pair in lockstep, its jobs in turn: each job's results."""
     common = ["--pacing", "lockstep", "--period", repr(args.period)]
-    emulator_args = ["--config", str(RIG_DIR / "emulator.toml"), *common,
+    emulator_args = ["--config", str(RIG_DIR / emulator), *common,
                      "--command-delay", repr(delay_periods * args.period)]
     daemons = Daemons(out, tag, emulator_args, RIG_DIR / "controller.toml", common, bus_arguments(args.interface))
     results = []
@@ -97,6 +101,17 @@ def move_markdown(result: dict) -> str:
             f"{math.degrees(final['alpha']) * 1e3:.2f} mdeg |\n")
 
 
+def circles_markdown(results: list[dict]) -> str:
+    lines = ["| circle | contour error max / rms | tilt error at the edge max / rms | paper |", "| --- | --- | --- | --- |"]
+    for r in results:
+        m = r["metrics"]
+        c, e = m["contour_error_m"], m["tilt_error_at_edge_m"]
+        lines.append(f"| R {r['radius_m'] * 1e3:g} mm, {r['feed_m_s'] * 6e4:g} mm/min, alpha {math.degrees(r['alpha_rad']):.0f} deg "
+                     f"| {c['max_abs'] * 1e6:.3f} / {c['rms'] * 1e6:.3f} um | {e['max_abs'] * 1e6:.3f} / {e['rms'] * 1e6:.3f} um "
+                     f"| within 0.3 um (x-y), 0.9 um (tilt) |")
+    return "\n".join(lines) + "\n"
+
+
 def _s(value: float | None) -> str:
     return "never" if value is None else f"{value:.3f} s"
 
@@ -120,16 +135,22 @@ def main(argv: list[str] | None = None) -> int:
         steps = []
         for periods, label in ((0, "none (the design's own loop)"), (1, "1 period (synchronous PDOs)"), (2, "2 periods")):
             steps += step_rows(run_case(args, out, f"steps_delay{periods}", [step_job(a) for a in AXES], periods), label)
+        steps += step_rows(run_case(args, out, "steps_hysteresis", [step_job(a) for a in AXES], 1, "emulator_hysteresis.toml"),
+                           "1 period, the stacks' hysteresis on")
         (move,) = run_case(args, out, "move", [("move", {"x": 1e-3, "y": 0.0, "alpha": 0.0, "duration": 0.0})])
+        circles = run_case(args, out, "circles", [("circle", {"alpha": math.radians(a), "radius": 0.0, "feed": 0.0, "duration": 0.0})
+                                                  for a in CIRCLE_TILTS_DEG])
         schedule = []
         if args.schedule:
             jobs = [step_job(a, x, alpha, s) for x, alpha in POSES for a in AXES for s in ("on", "off")]
             schedule = step_rows(run_case(args, out, "schedule", jobs), "1 period")
     except HostError as exc:
         raise SystemExit(f"canrig run dual-stage: {exc}") from None
-    text = steps_markdown(steps) + "\n" + move_markdown(move) + ("\n" + schedule_markdown(schedule) if schedule else "")
-    (out / "dual_stage_tables.json").write_text(json.dumps({"steps": steps, "move": move["metrics"], "schedule": schedule},
-                                                           indent=2) + "\n")
+    text = (steps_markdown(steps) + "\n" + move_markdown(move) + "\n" + circles_markdown(circles)
+            + ("\n" + schedule_markdown(schedule) if schedule else ""))
+    tables = {"steps": steps, "move": move["metrics"], "circles": [c["metrics"] | {"alpha_rad": c["alpha_rad"]} for c in circles],
+              "schedule": schedule}
+    (out / "dual_stage_tables.json").write_text(json.dumps(tables, indent=2) + "\n")
     (out / "dual_stage_tables.md").write_text(text)
     print(text, end="")
     return 0

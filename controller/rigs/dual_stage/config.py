@@ -34,11 +34,13 @@ class Bands:
 
 @dataclass(frozen=True)
 class DualStageScenario:
-    duration_s: float  # a move's length when the request gives none
+    duration_s: float  # a step's or a move's length when the request gives none; a circle's budget to its start
     step_at_s: float  # a fine step's instant after the job's start
     step_window_s: float  # and how long after it the response is measured
     step_amplitude: np.ndarray  # per axis when the request gives 0, m or rad
-    feed: np.ndarray  # how fast a move's reference travels per axis, m/s or rad/s
+    circle_radius: float  # m
+    circle_feed: float  # m/s along the circle
+    edge_radius: float  # m: where a tilt error is read as a distance
 
 
 @dataclass(frozen=True)
@@ -126,12 +128,14 @@ def _bands(s: Section) -> Bands:
 
 
 def _scenario(s: Section) -> DualStageScenario:
-    s.only("duration_s", "step_at_s", "step_window_s", "step_um", "step_deg", "feed_mm_s", "feed_deg_s")
+    s.only("duration_s", "step_at_s", "step_window_s", "step_um", "step_deg", "circle_radius_mm", "circle_feed_mm_min", "edge_radius_mm")
     return DualStageScenario(
         duration_s=s.positive("duration_s"),
         step_at_s=s.positive("step_at_s"),
         step_window_s=s.positive("step_window_s"),
         step_amplitude=np.array([s.positive("step_um") * 1e-6, s.positive("step_um") * 1e-6,
                                  math.radians(s.positive("step_deg"))]),
-        feed=np.array([s.positive("feed_mm_s") * 1e-3, s.positive("feed_mm_s") * 1e-3, math.radians(s.positive("feed_deg_s"))]),
+        circle_radius=s.positive("circle_radius_mm") * 1e-3,
+        circle_feed=s.positive("circle_feed_mm_min") * 1e-3 / 60.0,
+        edge_radius=s.positive("edge_radius_mm") * 1e-3,
     )

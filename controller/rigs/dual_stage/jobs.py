@@ -25,7 +25,7 @@ from controller.rigs.dual_stage.config import AXES, DualStageControllerConfig, l
 from controller.rigs.dual_stage.design import fine_controller
 from controller.rigs.dual_stage.identification import IDENTIFICATION
 from controller.rigs.dual_stage.law import DualStageLaw, Phase
-from controller.rigs.dual_stage.metrics import move_metrics, step_metrics_of
+from controller.rigs.dual_stage.metrics import circle_metrics, move_metrics, step_metrics_of
 
 MAX_DURATION_S = 25.4  # what the step request's duration carries
 SCHEDULING = ("on", "off")
@@ -47,19 +47,6 @@ def _constant(pose: dict[str, float]):
     return lambda _t: pose
 
 
-def ramp(start: dict[str, float], target: dict[str, float], feed: np.ndarray):
-    """From start to target in a straight line at the feed of the slowest axis's share."""
-    a, b = np.array([start[k] for k in AXES]), np.array([target[k] for k in AXES])
-    length_s = float(np.max(np.abs(b - a) / feed))
-
-    def reference(t: float) -> dict[str, float]:
-        if t >= length_s:
-            return target
-        return dict(zip(AXES, (a + (b - a) * (t / length_s)).tolist()))
-
-    return reference
-
-
 # ---- step ----------------------------------------------------------------------------------
 
 
@@ -75,12 +62,11 @@ def _step(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
     scenario = config.scenario
     step_at: list[float] = []  # the instant the supervisor's done plus the scenario's wait
     start = ctx.held_reference()
-    to_pose = ramp(start, pose, scenario.feed)
 
     def reference(t: float) -> dict[str, float]:
         done = law.log.first(Phase.DONE)
         if done is None:
-            return to_pose(t)
+            return pose
         if not step_at:
             step_at.append(done + scenario.step_at_s)
         return stepped if t >= step_at[0] - 1e-12 else pose
@@ -116,7 +102,7 @@ def _move(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
     target = {"x": p["x"], "y": p["y"], "alpha": p["alpha"]}
     law = _continued(ctx, config)
     duration = p["duration"] or config.scenario.duration_s
-    run = ctx.closed_loop(law, ramp(start, target, config.scenario.feed), duration)
+    run = ctx.closed_loop(law, _constant(target), duration)  # point to point: each drive at its own speed
     last_t = (len(run.trace.t) - 1) * config.timing.period_s
     inner = law.law if isinstance(law, ContinuedLaw) else law
 
@@ -165,6 +151,53 @@ def _um(value: float | None) -> str:
     return "n/a" if value is None else f"{value * 1e6:.2f} um"
 
 
+# ---- circle ----------------------------------------------------------------------------------
+
+def _circle(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
+    """Section 4.3.2: point to point to the circle's start (R, 0) at the tilt alpha under the
+    supervisor, then, once it reports done, one lap of the circle about home at the feed, the
+    reference moving on (the fine loop follows it while the error stays in the coarse band).
+    The run lasts the scenario's duration (the budget to reach the start) plus the lap."""
+    config: DualStageControllerConfig = ctx.config
+    scenario = config.scenario
+    radius = p["radius"] or scenario.circle_radius
+    feed = p["feed"] * 1e-3 / 60.0 if p["feed"] else scenario.circle_feed
+    first = {"x": radius, "y": 0.0, "alpha": p["alpha"]}
+    lap_s = 2 * math.pi * radius / feed
+    law = _continued(ctx, config)
+    inner = _inner(law)
+    lap_from: list[float] = []
+
+    def reference(t: float) -> dict[str, float]:
+        if not lap_from:
+            if inner.phase is not Phase.DONE:
+                return first  # point to point to the start
+            lap_from.append(t)
+        angle = feed / radius * (t - lap_from[0])
+        return {"x": radius * math.cos(angle), "y": radius * math.sin(angle), "alpha": p["alpha"]}
+
+    run = ctx.closed_loop(law, reference, (p["duration"] or scenario.duration_s) + lap_s)
+    last_t = (len(run.trace.t) - 1) * config.timing.period_s
+
+    def report() -> tuple[bool, str, dict]:
+        results = {"rig": "dual_stage", **common_results(config, ctx.pacing, run, ctx.bus), "design": inner.design(),
+                   "radius_m": radius, "feed_m_s": feed, "alpha_rad": p["alpha"], "switches": _switches(inner, law)}
+        write_trace_csv(run.trace, ctx.out / "trace.csv")
+        if not lap_from:
+            return False, "circle: the supervisor never reached done at the start point", results
+        results["lap_from_s"] = lap_from[0]
+        results["metrics"] = m = circle_metrics(run.trace, radius, p["alpha"], lap_from[0], scenario.edge_radius)
+        whole = m["lap_s"] >= 0.99 * lap_s
+        verdict = (f"circle R = {radius * 1e3:g} mm at {feed * 6e4:g} mm/min, alpha = {math.degrees(p['alpha']):g} deg: "
+                   f"contour error max {m['contour_error_m']['max_abs'] * 1e6:.3f} um (rms "
+                   f"{m['contour_error_m']['rms'] * 1e6:.3f}), tilt at the edge max {m['tilt_error_at_edge_m']['max_abs'] * 1e6:.3f} um"
+                   + ("" if whole else f"; only {m['lap_s']:.1f} of the lap's {lap_s:.1f} s"))
+        return whole, verdict, results
+
+    end = {"x": radius * math.cos(feed / radius * lap_s), "y": radius * math.sin(feed / radius * lap_s), "alpha": p["alpha"]}
+    return JobOutcome(False, "", {}, hold=(law, _constant(end), last_t), report=report)
+
+
 # ---- identification ------------------------------------------------------------------------
 
 
@@ -182,6 +215,9 @@ JOBS = (
     Job("move", "a point-to-point move: coarse, then fine, then done; when each came, the errors",
         (Parameter("x", "m", -2.5e-3, 2.5e-3), Parameter("y", "m", -2.5e-3, 2.5e-3), Parameter("alpha", "rad", -0.9, 0.9),
          Parameter("duration", "s", 0.0, 31.5)), _move),
+    Job("circle", "section 4.3.2's circle about home at a tilt: to its start under the supervisor, one lap; contour error",
+        (Parameter("alpha", "rad", -0.9, 0.9), Parameter("radius", "m", 0.0, 2e-3),
+         Parameter("feed", "mm/min", 0.0, 25.5), Parameter("duration", "s", 0.0, 25.4)), _circle),
     Job("identify", "the fine dynamics at home through the bus, stepped sines per piezo, checked against eq (10)",
         (), _identify),
     RESET,

@@ -6,17 +6,21 @@ Per period, with the pose measured by the scales:
   the carriage-height error (the inverse kinematics of the reference less that of the measured
   pose: what the drives' own loops cannot see, the play and the drives' resolution), the PI
   acting only within ten coarse bands of the reference (a long move is the drives' own to make:
-  the PI would only wind up on it); the piezos rest at their bias;
-- fine phase: the carriages hold their last targets; the pose error, in the design's units and
-  divided by the schedule (how much each axis's fine gain has changed from home at this pose,
-  when scheduling is on), drives the discretised H-infinity controller, whose voltages are
-  clamped to the amplifiers' range;
+  the PI would only wind up on it); the piezos hold their last voltages (the coarse stage takes
+  over from wherever the fine one left the platform);
+- fine phase: the coarse PI stops, its last correction held: each carriage's target is the
+  inverse kinematics of the reference plus that correction (still the drives' pulse reference:
+  constant for a standing reference, the path for a moving one); the pose error, in the
+  design's units and divided by the schedule (how much each axis's fine gain has changed from
+  home at this pose, when scheduling is on), drives the discretised H-infinity controller; its
+  output adds to the voltages the stacks held when fine control began (bumpless: the
+  controller's state starts from zero), clamped to the amplifiers' range;
 - every supervisor period (100 ms in the paper): coarse -> fine once every axis is within the
   coarse band (the fine controller's state reset), fine -> done within the fine band, and back
-  to coarse from either when the error leaves the coarse band or the reference has moved by more
-  than the coarse band since the last look (a move: the supervisor waits for its reference to
-  stand; a fresh law, or one given a new job, looks once before it leaves coarse). Done keeps
-  the fine loop holding.
+  to coarse from either when the error leaves the coarse band. A fresh law, or one given a new
+  job, looks once before it leaves coarse (so that a move's first look, before its reference has
+  gone anywhere, does not start fine). Done keeps the fine loop holding; a moving reference (the
+  circle) is followed in fine as long as the error stays within the coarse band.
 """
 
 from __future__ import annotations
@@ -67,38 +71,37 @@ class DualStageLaw:
         self.phase = Phase.COARSE if self.supervised else Phase.FINE
         self.log = PhaseLog([(0.0, self.phase)])
         self._integral = np.zeros(3)
-        self._targets: np.ndarray | None = None  # the carriages' held targets
+        self._correction = np.zeros(3)  # the coarse PI's part of the carriages' targets, m
+        self._volts = np.zeros(3)  # the amplifiers' last voltages
+        self._volts_at_fine = np.zeros(3)  # and those when fine control began
         self._next_look = 0.0
-        self._looked_at: np.ndarray | None = None  # the reference at the supervisor's last look
+        self._looked = False  # the supervisor has looked since the law (or its job) started
 
     def look_now(self, t: float) -> None:
         """The supervisor looks at the next cycle from `t` on (a new reference is coming)."""
         self._next_look = t
-        self._looked_at = None
+        self._looked = False
 
     def update(self, t: float, references: dict[str, float], measurements: dict[str, float]) -> dict[str, float]:
         reference = np.array([references[a] for a in AXES])
         pose = np.array([measurements[a] for a in AXES])
         error = reference - pose
         if self.supervised and t >= self._next_look - 1e-12:
-            moved = self._looked_at is None or np.any(np.abs(reference - self._looked_at) > self.config.bands.coarse)
-            self._supervise(t, error, moved)
-            self._looked_at = reference
+            self._supervise(t, error, first_look=not self._looked)
+            self._looked = True
             self._next_look = t + self.config.bands.period_s
-        if self._targets is None:
-            self._targets = self.config.geometry.carriage_heights(pose)  # from where the rig stands
         if self.phase is Phase.COARSE:
-            self._targets = self._coarse(reference, pose)
-            volts = np.zeros(3)
+            targets = self._coarse(reference, pose)
         else:
-            volts = self._fine(error, pose)
-        return {**dict(zip(COARSE, self._targets.tolist())), **dict(zip(FINE, volts.tolist()))}
+            targets = self._limited(self.config.geometry.carriage_heights(reference) + self._correction)
+            self._volts = self._fine(error, pose)
+        return {**dict(zip(COARSE, targets.tolist())), **dict(zip(FINE, self._volts.tolist()))}
 
-    def _supervise(self, t: float, error: np.ndarray, reference_moved: bool) -> None:
+    def _supervise(self, t: float, error: np.ndarray, first_look: bool) -> None:
         bands = self.config.bands
         within_coarse, within_fine = np.all(np.abs(error) <= bands.coarse), np.all(np.abs(error) <= bands.fine)
         new = self.phase
-        if not within_coarse or reference_moved:
+        if not within_coarse or first_look:
             new = Phase.COARSE
         elif self.phase is Phase.COARSE:
             new = Phase.FINE
@@ -107,6 +110,7 @@ class DualStageLaw:
         if new is not self.phase:
             if new is Phase.FINE:
                 self.fine.reset()
+                self._volts_at_fine = self._volts.copy()
             if new is Phase.COARSE:
                 self._integral[:] = 0.0
             self.phase = new
@@ -116,10 +120,14 @@ class DualStageLaw:
         geometry = self.config.geometry
         wanted = geometry.carriage_heights(reference)
         height_error = wanted - geometry.carriage_heights(pose)
-        targets = wanted
+        self._correction = np.zeros(3)
         if np.all(np.abs(reference - pose) <= PI_ZONE_BANDS * self.config.bands.coarse):
             self._integral += height_error * self.period
-            targets = wanted + self.config.coarse_proportional * height_error + self.config.coarse_integral_per_s * self._integral
+            self._correction = (self.config.coarse_proportional * height_error
+                                + self.config.coarse_integral_per_s * self._integral)
+        return self._limited(wanted + self._correction)
+
+    def _limited(self, targets: np.ndarray) -> np.ndarray:
         limits = np.array(self.config.coarse_limits)
         return np.clip(targets, -limits, limits)
 
@@ -128,7 +136,7 @@ class DualStageLaw:
         if self.scheduling:
             scaled = scaled / self.config.geometry.schedule(pose)
         limit = self.config.voltage_limit
-        return np.clip(self.fine.step(scaled), -limit, limit)
+        return np.clip(self._volts_at_fine + self.fine.step(scaled), -limit, limit)
 
     def design(self) -> dict:
         return {"scheduling": self.scheduling, "supervised": self.supervised,

@@ -51,3 +51,18 @@ def move_metrics(trace: Trace, target: dict[str, float], bands: Bands, switches:
         "within_fine_band_from_s": None if None in within else max(within),
         "final_error": {a: float(error[i, -1]) for i, a in enumerate(AXES)},
     }
+
+
+def circle_metrics(trace: Trace, radius: float, alpha: float, start_s: float, edge_radius: float) -> dict:
+    """Over the lap (from `start_s`): the contour error |p_xy| - R of the measured x, y, and the
+    tilt error read at the platform's edge (edge_radius x (alpha - its reference))."""
+    t, measured = _columns(trace)
+    lap = t >= start_s - 1e-12
+    contour = np.hypot(measured["x"][lap], measured["y"][lap]) - radius
+    tilt = edge_radius * (measured["alpha"][lap] - alpha)
+    return {
+        "contour_error_m": {"max_abs": float(np.nanmax(np.abs(contour))), "rms": float(np.sqrt(np.nanmean(contour**2)))},
+        "tilt_error_at_edge_m": {"max_abs": float(np.nanmax(np.abs(tilt))), "rms": float(np.sqrt(np.nanmean(tilt**2)))},
+        "lap_s": float(t[-1] - start_s),
+        "edge_radius_m": edge_radius,
+    }
