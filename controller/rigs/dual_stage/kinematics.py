@@ -2,7 +2,7 @@
 
 What the controller knows of the mechanism: its nominal dimensions, from which it computes the
 carriage heights for a pose (the coarse side's inverse kinematics, fine actuators at rest) and
-how strongly each piezo moves the pose there (J_f, what the fine gains are scheduled on). It
+how each piezo moves the pose there (J_f, what the fine controller is scheduled on). It
 is written from the paper's equations, independently of the emulator's mechanism, which may
 differ from it as a machine differs from its drawing.
 
@@ -13,6 +13,7 @@ its own offset R3' (the README's kinematics section says why).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -51,7 +52,12 @@ class NominalGeometry:
         return np.linalg.solve(J_p, np.diag([a1, -a2, a3]))
 
     def schedule(self, pose: np.ndarray) -> np.ndarray:
-        """How much each axis's own fine gain has changed from home (the diagonal of
-        J_f(pose) J_f(home)^-1): the paper's x gain follows x, the y and alpha gains alpha."""
-        change = self.fine_jacobian(pose) @ np.linalg.inv(self.fine_jacobian(np.zeros(3)))
-        return np.diag(change).copy()
+        """N(pose) = J_f(pose)^-1 J_f(home): what turns the voltages the home design asks for into
+        those that move the pose the same way at `pose`. The stacks' dynamics do not depend on
+        the pose (the links are massless), only J_f does, so with N on the controller's output the
+        loop at any pose is the loop at home, as far as the kinematics are the machine's."""
+        return np.linalg.solve(self.fine_jacobian(pose), self._home_jacobian)
+
+    @functools.cached_property
+    def _home_jacobian(self) -> np.ndarray:
+        return self.fine_jacobian(np.zeros(3))

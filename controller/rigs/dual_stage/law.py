@@ -11,10 +11,11 @@ Per period, with the pose measured by the scales:
 - fine phase: the coarse PI stops, its last correction held: each carriage's target is the
   inverse kinematics of the reference plus that correction (still the drives' pulse reference:
   constant for a standing reference, the path for a moving one); the pose error, in the
-  design's units and divided by the schedule (how much each axis's fine gain has changed from
-  home at this pose, when scheduling is on), drives the discretised H-infinity controller; its
-  output adds to the voltages the stacks held when fine control began (bumpless: the
-  controller's state starts from zero), clamped to the amplifiers' range;
+  design's units, drives the discretised H-infinity controller; with scheduling on, its output
+  goes through the schedule N(pose) = J_f(pose)^-1 J_f(home) (kinematics.py: the voltages that
+  move the pose at this pose as the home design's move it at home); the result adds to the
+  voltages the stacks held when fine control began (bumpless: the controller's state starts from
+  zero), clamped to the amplifiers' range;
 - every supervisor period (100 ms in the paper): coarse -> fine once every axis is within the
   coarse band (the fine controller's state reset), fine -> done within the fine band, and back
   to coarse from either when the error leaves the coarse band. A fresh law, or one given a new
@@ -132,11 +133,11 @@ class DualStageLaw:
         return np.clip(targets, -limits, limits)
 
     def _fine(self, error: np.ndarray, pose: np.ndarray) -> np.ndarray:
-        scaled = error / POSE_UNITS
+        volts = self.fine.step(error / POSE_UNITS)
         if self.scheduling:
-            scaled = scaled / self.config.geometry.schedule(pose)
+            volts = self.config.geometry.schedule(pose) @ volts
         limit = self.config.voltage_limit
-        return np.clip(self._volts_at_fine + self.fine.step(scaled), -limit, limit)
+        return np.clip(self._volts_at_fine + volts, -limit, limit)
 
     def design(self) -> dict:
         return {"scheduling": self.scheduling, "supervised": self.supervised,
