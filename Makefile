@@ -7,6 +7,8 @@
 #   make backlash - the backlash pair's four cases (free/contact x conventional/proposed), table and plots in results/backlash
 #   make backlash-sweep - the backlash pair over command delay x control period, results/backlash_sweep
 #   make identify-backlash - identify the backlash pair's slave motors (gear locked) through the bus, results/identify_backlash
+#   make dual-stage - the dual stage's fine steps, move, circles and gain scheduling over nine poses, results/dual_stage
+#   make identify-dual-stage - identify the dual stage's fine dynamics at home through the bus against eq (10), results/identify_dual_stage
 #   make identify-xy - identify the XY table's axes through the bus against K/(s(tau s + 1)), results/identify_xy
 #   make test-vcan - the integration suite on real SocketCAN (vcan0), in a VM if this kernel has none
 #   make benchmark-bus - the lean bus's per-frame cost and round trip beside the raw socket floor and udp_multicast
@@ -14,7 +16,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test test-vcan install benchmark benchmark-bus identify identify-xy contour friction-id backlash backlash-sweep identify-backlash
+.PHONY: run test test-vcan install benchmark benchmark-bus identify identify-xy contour friction-id backlash backlash-sweep identify-backlash dual-stage identify-dual-stage
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -54,6 +56,12 @@ backlash-sweep: $(STAMP)
 
 identify-backlash: $(STAMP)
 	$(BIN)/canrig run identify --emulator-config rigs/backlash_pair/emulator.toml --config rigs/backlash_pair/identify.toml --out results/identify_backlash --check
+
+dual-stage: $(STAMP)
+	$(BIN)/canrig run dual-stage --schedule --out results/dual_stage
+
+identify-dual-stage: $(STAMP)
+	$(BIN)/canrig run identify --emulator-config rigs/dual_stage/emulator.toml --config rigs/dual_stage/identify.toml --out results/identify_dual_stage --check
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -366,3 +366,17 @@ def test_the_launcher_runs_a_step_and_a_move_through_two_processes(tmp_path):
     assert step["overshoot_percent"] == pytest.approx(step_run("x")["overshoot_percent"], abs=1e-9)  # lockstep: the same
     assert move["done_at_s"] is not None and abs(move["final_error"]["x"]) <= 0.1e-6
     assert 80.0 < step["bus_load"] < 100.0  # the frame set fits 1 Mbit/s at 1 kHz, tightly (README)
+
+
+@pytest.mark.processes
+def test_the_rig_runs_unchanged_against_a_dbc_that_renames_reorders_and_rescales_its_signals(tmp_path):
+    from launcher.dual_stage import step_job
+    from launcher.host import bus_arguments, run_one_job
+
+    variant = ROOT / "rigs" / "dual_stage_variant"
+    job, parameters = step_job("x")
+    results, _ = run_one_job(tmp_path, "variant", ["--config", str(variant / "emulator.toml")], variant / "controller.toml",
+                             [], bus_arguments(), job, 300.0, **parameters)
+    assert results["outcome"] == "completed" and results["frames"]["errors_total"] == 0 and results["passed"]
+    # The same loop: only the scales (2 nm) and the voltages (20 mV) are coarser on this bus.
+    assert results["metrics"]["overshoot_percent"] == pytest.approx(step_run("x")["overshoot_percent"], abs=1.0)
