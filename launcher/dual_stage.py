@@ -36,6 +36,8 @@ JOB_TIMEOUT_S = 600.0
 AXES = ("x", "y", "alpha")
 PAPER_STEP = {"x": (2.66, 0.016), "y": (4.69, 0.022), "alpha": (6.12, 0.010)}  # overshoot %, settling s (Fig. 13)
 CIRCLE_TILTS_DEG = (0.0, 45.0, -45.0)
+PAPER_SN_GAIN_DB = (5.33, 1.31)  # Fig. 16: what scheduling gained in the S/N of overshoot and of settling
+STEP_WINDOW_S = 0.1  # the config's step_window_s: a step that never settles is counted at it
 POSES = tuple((x, alpha) for x in (-2e-3, 0.0, 2e-3) for alpha in (-45.0, 0.0, 45.0))
 
 
@@ -116,6 +118,24 @@ def _s(value: float | None) -> str:
     return "never" if value is None else f"{value:.3f} s"
 
 
+def signal_to_noise_db(values: list[float]) -> float:
+    """The paper's eq (14), smaller-the-better: -10 log10(mean y^2)."""
+    return -10.0 * math.log10(sum(v * v for v in values) / len(values))
+
+
+def schedule_summary(rows: list[dict], window_s: float) -> dict:
+    """Eq (14) over every pose and axis, scheduling on and off: overshoot in %, settling in s (a
+    step that never settles counted at the window's length)."""
+    summary = {}
+    for on in (True, False):
+        chosen = [r for r in rows if r["scheduling"] is on]
+        summary["on" if on else "off"] = {
+            "overshoot_sn_db": signal_to_noise_db([r["overshoot_percent"] for r in chosen]),
+            "settling_sn_db": signal_to_noise_db([window_s if r["settling_s"] is None else r["settling_s"] for r in chosen]),
+        }
+    return summary
+
+
 def schedule_markdown(rows: list[dict]) -> str:
     lines = ["| pose x, alpha | axis | overshoot, scheduling on / off | 2 % settling, on / off |", "| --- | --- | --- | --- |"]
     keyed = {(r["pose"]["x"], round(math.degrees(r["pose"]["alpha"])), r["axis"], r["scheduling"]): r for r in rows}
@@ -124,6 +144,10 @@ def schedule_markdown(rows: list[dict]) -> str:
             on, off = keyed[(x, round(alpha), axis, True)], keyed[(x, round(alpha), axis, False)]
             lines.append(f"| {x * 1e3:g} mm, {alpha:g} deg | {axis} | {on['overshoot_percent']:.2f} / "
                          f"{off['overshoot_percent']:.2f} % | {_ms(on['settling_s'])} / {_ms(off['settling_s'])} |")
+    sn = schedule_summary(rows, STEP_WINDOW_S)
+    lines.append(f"| eq (14) S/N over all, on / off | | {sn['on']['overshoot_sn_db']:.2f} / {sn['off']['overshoot_sn_db']:.2f} dB "
+                 f"(paper: {PAPER_SN_GAIN_DB[0]} dB better on) | {sn['on']['settling_sn_db']:.2f} / "
+                 f"{sn['off']['settling_sn_db']:.2f} dB (paper: {PAPER_SN_GAIN_DB[1]} dB better on) |")
     return "\n".join(lines) + "\n"
 
 
@@ -149,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     text = (steps_markdown(steps) + "\n" + move_markdown(move) + "\n" + circles_markdown(circles)
             + ("\n" + schedule_markdown(schedule) if schedule else ""))
     tables = {"steps": steps, "move": move["metrics"], "circles": [c["metrics"] | {"alpha_rad": c["alpha_rad"]} for c in circles],
-              "schedule": schedule}
+              "schedule": schedule, "schedule_sn_db": schedule_summary(schedule, STEP_WINDOW_S) if schedule else None}
     (out / "dual_stage_tables.json").write_text(json.dumps(tables, indent=2) + "\n")
     (out / "dual_stage_tables.md").write_text(text)
     print(text, end="")

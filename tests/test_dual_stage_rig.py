@@ -350,18 +350,23 @@ def test_with_the_stacks_hysteresis_the_identification_sees_its_lower_gain():
 
 
 @pytest.mark.processes
-def test_the_launcher_runs_a_step_and_a_move_through_two_processes(tmp_path):
-    """canrig run dual-stage's cases on the lean bus, both daemons as processes: a step job and a
-    move job over the bus, their results as the jobs wrote them."""
+def test_the_launcher_runs_a_step_a_move_and_a_circle_through_two_processes(tmp_path):
+    """canrig run dual-stage's cases on the lean bus, both daemons as processes: a step job, a
+    move job and a circle job over the bus, one after the other on the same daemons, their
+    results as the jobs wrote them. The circle starts from a held, done platform: its lap must
+    wait for the supervisor's done at the circle's own start point (tilted by 10 deg)."""
+    circle = dict(alpha=math.radians(10.0), radius=5e-5, feed=0.0, duration=0.0)
     code = (
         "import sys, json; from pathlib import Path; from launcher.dual_stage import run_case, build_parser, step_job;"
         f"args = build_parser().parse_args(['--out', '{tmp_path}']);"
-        f"r = run_case(args, Path('{tmp_path}'), 'both', [step_job('x'), ('move', dict(x=5e-4, y=0.0, alpha=0.0, duration=0.0))]);"
+        f"r = run_case(args, Path('{tmp_path}'), 'both', [step_job('x'), ('move', dict(x=5e-4, y=0.0, alpha=0.0, duration=0.0)),"
+        f" ('circle', {circle!r})]);"
         "print(json.dumps([x['metrics'] | dict(bus_load=x['bus_load']['percent'], passed=x['passed']) for x in r]))"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
-    step, move = json.loads(done.stdout.strip().splitlines()[-1])
+    step, move, lap = json.loads(done.stdout.strip().splitlines()[-1])
+    assert lap["passed"] and lap["contour_error_m"]["max_abs"] < 0.3e-6 and lap["tilt_error_at_edge_m"]["max_abs"] < 2e-6
     assert step["passed"] and move["passed"]
     assert step["overshoot_percent"] == pytest.approx(step_run("x")["overshoot_percent"], abs=1e-9)  # lockstep: the same
     assert move["done_at_s"] is not None and abs(move["final_error"]["x"]) <= 0.1e-6

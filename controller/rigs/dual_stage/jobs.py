@@ -170,7 +170,7 @@ def _circle(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
 
     def reference(t: float) -> dict[str, float]:
         if not lap_from:
-            if inner.phase is not Phase.DONE:
+            if not any(phase == "done" for _, phase in _switches(inner, law)):  # done in this job, at the start
                 return first  # point to point to the start
             lap_from.append(t)
         angle = feed / radius * (t - lap_from[0])
