@@ -137,6 +137,10 @@ def _drive(name: str, s: Section, kind: RigKind) -> DriveConfig:
            "rpdo_transmission_type", "tpdo_transmission_type")
     command = s.section("command").only("message", "controlword", "setpoint")
     feedback = s.section("feedback").only("message", "statusword", "actual")
+    rpdo = synchronous_transmission_type(s, "rpdo_transmission_type")
+    if s.positive("watchdog_cycles", int) < rpdo:
+        raise s.error("watchdog_cycles", f"must be at least rpdo_transmission_type ({rpdo}): the drive is commanded "
+                                         f"every {rpdo}th SYNC, and its watchdog would fault it between two commands")
     return DriveConfig(
         name=name,
         plant_input=s.choice("plant_input", kind.plant_inputs),
@@ -150,7 +154,7 @@ def _drive(name: str, s: Section, kind: RigKind) -> DriveConfig:
         actual_signal=feedback.get("actual", str),
         emcy_message=s.get("emcy", str),
         heartbeat_message=s.get("heartbeat", str),
-        rpdo_transmission_type=synchronous_transmission_type(s, "rpdo_transmission_type"),
+        rpdo_transmission_type=rpdo,
         tpdo_transmission_type=synchronous_transmission_type(s, "tpdo_transmission_type"),
     )
 

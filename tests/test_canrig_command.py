@@ -52,7 +52,7 @@ def test_rigs_lists_the_rigs_of_both_sides():
     assert [line.split()[0] for line in lines] == ["backlash_pair", "dual_stage", "fine_stage", "xy_table"]
     assert all("emulator and controller" in line for line in lines)
     jobs = [line.split()[1] for line in done.stdout.splitlines() if line.startswith("  job ")]
-    assert jobs == ["teleoperate", "identify", "reset", "step", "move", "identify", "reset",
+    assert jobs == ["teleoperate", "identify", "reset", "step", "move", "circle", "identify", "reset",
                     "step", "move", "identify", "reset", "circle", "move", "friction_id", "identify", "reset"]
 
 

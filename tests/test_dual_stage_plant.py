@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from emulator.rigs.dual_stage.kinematics import KinematicsError, PlatformGeometry
-from emulator.rigs.dual_stage.physics import BoucWen, CoarseAxis, CoarseDriveParams, PiezoParams, PiezoStack
+from emulator.rigs.dual_stage.physics import BoucWen, CoarseAxis, CoarseDriveParams, PiezoStack
 from emulator.rigs.dual_stage.plant import (DualStagePlant, HomeTransferMatrix, home_fine_jacobian, piezo_params_for,
                                             structural_coupling)
 
@@ -220,3 +220,29 @@ def test_the_stroke_ends_the_travel():
     a.target = 0.05
     a.advance(60000)
     assert a.nut == pytest.approx(0.01) and a.at_limit
+
+
+def test_the_amplifiers_range_is_the_stacks_stroke_limit():
+    """Through the rig and its drives: a command past the amplifier's +-75 V moves the stack as
+    far as 75 V does, no further."""
+    from pathlib import Path
+
+    from emulator.config import load_emulator_config
+    from emulator.rigs.dual_stage.rig import DualStageRig
+
+    config = load_emulator_config(Path(__file__).resolve().parent.parent / "rigs" / "dual_stage" / "emulator.toml")
+    rig = DualStageRig(config)
+    t = 0.0
+    for controlword in (0x06, 0x07, 0x0F):  # CiA 402: shutdown, switch on, enable operation
+        for drive in rig.drives:
+            rig.schedule_command(t, drive, controlword, 0.0)
+        t += config.period_s
+        rig.advance_to(t)
+    for k in range(300):  # 0.3 s of commands at 200 V: settled
+        for drive in rig.drives:
+            rig.schedule_command(t, drive, 0x0F, 200.0 if drive == "piezo_1" else 0.0)
+        t += config.period_s
+        rig.advance_to(t)
+    stack = rig.plant.stacks[0]
+    assert stack.voltage == 75.0
+    assert stack.position == pytest.approx(75.0 * stack.params.stroke_per_volt, rel=1e-6)

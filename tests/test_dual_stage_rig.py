@@ -93,6 +93,12 @@ def test_a_transmission_type_outside_1_240_is_refused(tmp_path, side):
         load_emulator_config(path) if side == "emulator" else load_dual_stage_controller_config(path)
 
 
+def test_a_watchdog_shorter_than_the_command_period_is_refused(tmp_path):
+    path = write(tmp_path, "emulator.toml", f'extends = "{RIG / "emulator.toml"}"\n[drives.coarse_1]\nwatchdog_cycles = 7\n')
+    with pytest.raises(ConfigError, match=r"drives\.coarse_1\.watchdog_cycles: must be at least rpdo_transmission_type \(8\)"):
+        load_emulator_config(path)
+
+
 def test_a_misspelt_plant_key_is_refused(tmp_path):
     plant = (RIG / "plant.toml").read_text().replace("L_m = ", "Length_m = ")
     write(tmp_path, "plant.toml", plant)
@@ -280,6 +286,33 @@ def test_the_stacks_hysteresis_changes_the_step():
     assert abs(hysteretic["overshoot_percent"] - plain["overshoot_percent"]) > 1.0
 
 
+def scheduled_step_at(alpha_deg: float, scheduling: bool) -> dict:
+    """An alpha step at a tilted pose, after the supervisor brought the platform there."""
+    law = DualStageLaw(config(), fine_controller(config()), scheduling=scheduling)
+    pose = {"x": 0.0, "y": 0.0, "alpha": math.radians(alpha_deg)}
+    amplitude = float(config().scenario.step_amplitude[2])
+    stepped = {**pose, "alpha": pose["alpha"] + amplitude}
+    step_at: list[float] = []
+
+    def reference(t: float) -> dict[str, float]:
+        done = law.log.first(Phase.DONE)
+        if done is not None and not step_at:
+            step_at.append(done + 0.05)
+        return stepped if step_at and t >= step_at[0] - 1e-12 else pose
+
+    run, _ = lockstep(law, reference, 2.0)
+    assert step_at and step_at[0] + 0.1 <= 2.0
+    return step_metrics_of(run.trace, "alpha", pose, amplitude, step_at[0], 0.1)
+
+
+def test_tilted_to_minus_45_deg_the_alpha_loop_needs_its_schedule():
+    """There the third stack's gain is more than twice home's: unscheduled the alpha step rings
+    far past its home overshoot; scheduled, it is the home loop's again (within 2 %)."""
+    home, on, off = step_run("alpha"), scheduled_step_at(-45.0, True), scheduled_step_at(-45.0, False)
+    assert abs(on["overshoot_percent"] - home["overshoot_percent"]) < 2.0
+    assert off["overshoot_percent"] > home["overshoot_percent"] + 30.0
+
+
 def test_a_move_goes_coarse_then_fine_then_done_within_the_fine_band():
     law = DualStageLaw(config(), fine_controller(config()), scheduling=True)
     target = {"x": 1e-3, "y": 0.0, "alpha": 0.0}
@@ -297,8 +330,7 @@ def test_a_circle_keeps_the_contour_within_the_papers_accuracy():
     """A small circle (0.1 mm, a lap of 6.3 s at the paper's 6 mm/min) from its start point."""
     law = DualStageLaw(config(), fine_controller(config()), scheduling=True)
     radius, feed = 1e-4, 1e-4
-    start = {"x": radius, "y": 0.0, "alpha": 0.0}
-    lap_from = 0.5  # the supervisor reports done at its start point by then
+    lap_from = 0.5  # the supervisor reports done at its start point (R, 0) by then
 
     def reference(t: float) -> dict[str, float]:
         angle = max(t - lap_from, 0.0) * feed / radius

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import argparse
 from dataclasses import replace
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from canwire.pacing import Pacing
 from controller.bus_io import ControllerBus
 from controller.config import BusMap
-from controller.fidelity import FidelityCase, compare
+from controller.fidelity import FidelityCase, compare, fidelity_case
 from controller.identification.config import ExcitationPlan
 from controller.identification.estimate import FrequencyResponse
 from controller.identification.run import Identified
@@ -87,6 +89,17 @@ def common_report(
 def with_model_delay(config: BusMap, delay_s: float | None) -> BusMap:
     """The config with the model's loop delay replaced (--model-delay), or as it is."""
     return config if delay_s is None else replace(config, timing=replace(config.timing, analysis_loop_delay_s=delay_s))
+
+
+def load_configs(args: argparse.Namespace, load_controller: Callable[..., BusMap],
+                 load_plan: Callable[..., ExcitationPlan]) -> tuple[BusMap, ExcitationPlan]:
+    """A rig's identification configs from `canrig identify`'s arguments: the controller config
+    (the loop period overridden, the model's delay set), its plan (periods overridden), and its
+    fidelity model checked to exist for that rig; every problem fails here."""
+    config = with_model_delay(load_controller(args.config, period_s=args.period), args.model_delay)
+    plan = load_plan(args.config, config, periods=args.periods, settle_periods=args.settle_periods)
+    fidelity_case(plan.fidelity, config, 0.0)
+    return config, plan
 
 
 def verdict(report: dict) -> str:

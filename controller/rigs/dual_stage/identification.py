@@ -18,9 +18,8 @@ from pathlib import Path
 from canwire.config import load_toml
 from canwire.pacing import Pacing
 from controller.bus_io import ControllerBus
-from controller.fidelity import fidelity_case
 from controller.identification.config import ExcitationPlan, load_excitation_plan
-from controller.identification.report import with_model_delay
+from controller.identification.report import load_configs
 from controller.identification.run import Identified
 from controller.identification.sliding import SlidingExperiment, identify_sliding, write_sliding_report
 from controller.rig import Identification, StopRequested
@@ -59,10 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> tuple[str, ...]:
 
 
 def load(args: argparse.Namespace) -> tuple[DualStageControllerConfig, FineIdentificationConfig]:
-    config = with_model_delay(load_dual_stage_controller_config(args.config, period_s=args.period), args.model_delay)
-    ident = load_fine_identification_config(args.config, config, periods=args.periods, settle_periods=args.settle_periods)
-    fidelity_case(ident.fidelity, config, 0.0)
-    return config, ident
+    return load_configs(args, load_dual_stage_controller_config, load_fine_identification_config)
 
 
 def describe(_config: DualStageControllerConfig, ident: FineIdentificationConfig) -> str:
