@@ -68,7 +68,8 @@ class EmulatorService:
         )
         self.command_delay_s = config.lockstep_command_delay_s if command_delay_s is None else command_delay_s
         self._drive_of_command = {d.command_message: d for d in config.drives}
-        # Drives commanded at every SYNC: once all of these are in, no command of this cycle is due.
+        # Drives commanded at every SYNC: once all of these are in, no command of this cycle is due
+        # (a controller sends a cycle's commands as one burst, those of its slower drives among them).
         self._every_sync_drives = {d.name for d in config.drives if d.rpdo_transmission_type == 1}
         self._counts_layouts = {(n.message, n.signal): self._counts_layout(n.message, n.signal)
                                 for n in (*config.sensors, *config.truth)}

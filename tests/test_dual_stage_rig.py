@@ -24,7 +24,7 @@ from controller.bus_io import ControllerBus, CycleFeedback
 from controller.identification.sliding import identify_sliding
 from controller.fidelity import compare, fidelity_case
 from controller.loop import ControlLoop, Outcome, Pacing
-from controller.rigs.dual_stage.config import AXES, COARSE, FINE, load_dual_stage_controller_config
+from controller.rigs.dual_stage.config import AXES, COARSE, FINE, POSE_UNITS, load_dual_stage_controller_config
 from controller.rigs.dual_stage.design import fine_controller, fine_design
 from controller.rigs.dual_stage.identification import experiment, load_fine_identification_config
 from controller.rigs.dual_stage.jobs import load_config
@@ -187,8 +187,10 @@ def test_the_supervisor_goes_coarse_fine_done_and_back():
     assert law.phase is Phase.COARSE
     at(0.05, 1e-6)  # between looks (100 ms): nothing changes
     assert law.phase is Phase.COARSE
-    at(0.1, 4e-6)  # within 5 um: fine, its controller reset
-    assert law.phase is Phase.FINE and not np.any(law.fine.state[:0])
+    law.fine.state[:] = 1.0  # whatever an earlier fine phase left
+    at(0.1, 4e-6)  # within 5 um: fine, its controller reset, then one step on this error
+    error = np.array([4e-6, 0.0, 0.0]) / POSE_UNITS
+    assert law.phase is Phase.FINE and law.fine.state == pytest.approx(law.fine.B @ error, abs=1e-12)
     at(0.2, 0.5e-6)  # not yet within 0.1 um
     assert law.phase is Phase.FINE
     at(0.3, 0.05e-6)
