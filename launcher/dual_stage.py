@@ -1,5 +1,4 @@
-"""canrig run dual-stage: paper 002's fine steps and point-to-point move on the dual stage, as
-two processes per case.
+"""canrig run dual-stage: paper 002's scenarios on the dual stage, two processes per case.
 
 Each case is a fresh emulator + controller daemon pair on a bus of its own, its jobs requested
 over the bus one after the other:
