@@ -26,6 +26,7 @@ from controller.fidelity import compare, fidelity_case
 from controller.loop import ControlLoop, Outcome, Pacing
 from controller.rigs.dual_stage.config import AXES, COARSE, FINE, POSE_UNITS, load_dual_stage_controller_config
 from controller.rigs.dual_stage.design import fine_controller, fine_design
+from controller.rigs.dual_stage.fine_design import closed_loop, spectral_radius
 from controller.rigs.dual_stage.identification import experiment, load_fine_identification_config
 from controller.rigs.dual_stage.jobs import load_config
 from controller.rigs.dual_stage.law import DualStageLaw, Phase
@@ -119,13 +120,7 @@ def test_the_fine_band_must_lie_inside_the_coarse_band(tmp_path):
 
 def loop_with_delay(delay_periods: int) -> ct.StateSpace:
     """The discrete closed loop T of the design model (ZOH) with `delay_periods` of command delay."""
-    G = ct.c2d(config().fine_model.state_space(), PERIOD, "zoh")
-    if delay_periods:
-        n = 3 * delay_periods
-        A, B, C = np.eye(n, k=-3), np.zeros((n, 3)), np.zeros((3, n))
-        B[:3], C[:, -3:] = np.eye(3), np.eye(3)
-        G = G * ct.ss(A, B, C, np.zeros((3, 3)), PERIOD)
-    return ct.feedback(G * fine_controller(config()), ct.ss([], [], [], np.eye(3), PERIOD))
+    return closed_loop(config().fine_model, fine_controller(config()), delay_periods)
 
 
 def test_synthesis_reports_gamma_and_why_condition_13_cannot_hold():
@@ -145,7 +140,16 @@ def test_each_controller_element_is_reduced_to_third_order():
 
 @pytest.mark.parametrize("delay_periods", [0, 1, 2])
 def test_the_discrete_loop_is_stable_at_the_loop_period_and_with_bus_delay(delay_periods):
-    assert max(abs(ct.poles(loop_with_delay(delay_periods)))) < 1.0
+    assert spectral_radius(loop_with_delay(delay_periods)) < 1.0
+
+
+def test_a_design_whose_loop_the_configured_delay_makes_unstable_is_refused(tmp_path):
+    """Five periods of delay (the config's analysis delay) destabilise this design on eq (10):
+    the controller daemon would refuse to start with it."""
+    assert spectral_radius(loop_with_delay(5)) >= 1.0
+    path = write(tmp_path, "controller.toml", f'extends = "{RIG / "controller.toml"}"\n[timing]\nanalysis_loop_delay_s = 0.005\n')
+    with pytest.raises(ConfigError, match=r"fine\.weights: the H-infinity design's loop is unstable on eq \(10\) with 5 period"):
+        load_config(str(path), None)
 
 
 # ---- gain scheduling ---------------------------------------------------------------------------------

@@ -153,3 +153,21 @@ def discretise(design: FineDesign, period_s: float) -> ct.StateSpace:
     """The reduced controller at the loop period, by Tustin's rule (prewarped at the 35 Hz band
     of eq (12)'s Wt, where the loop's phase matters most)."""
     return ct.c2d(matrix_of(design.reduced), period_s, method="tustin", prewarp_frequency=2 * np.pi * 35.0)
+
+
+def closed_loop(model: FineModel, controller: ct.StateSpace, delay_periods: int) -> ct.StateSpace:
+    """T of the discrete loop: the model under zero-order hold at the controller's period, each
+    command `delay_periods` late (the bus's), the discrete controller."""
+    period = controller.dt
+    G = ct.c2d(model.state_space(), period, "zoh")
+    if delay_periods:
+        n = 3 * delay_periods
+        A, B, C = np.eye(n, k=-3), np.zeros((n, 3)), np.zeros((3, n))
+        B[:3], C[:, -3:] = np.eye(3), np.eye(3)
+        G = G * ct.ss(A, B, C, np.zeros((3, 3)), period)
+    return ct.feedback(G * controller, ct.ss([], [], [], np.eye(3), period))
+
+
+def spectral_radius(system: ct.StateSpace) -> float:
+    """The largest pole magnitude of a discrete system: below 1, stable."""
+    return float(max(abs(ct.poles(system))))

@@ -21,7 +21,7 @@ from typing import Any
 from controller.results import common_results, write_trace_csv
 from controller.rig import RESET, ContinuedLaw, Job, JobContext, JobOutcome, Parameter, identification_plan, run_identification_job
 from controller.rigs.dual_stage.config import AXES, DualStageControllerConfig, load_dual_stage_controller_config
-from controller.rigs.dual_stage.design import fine_controller
+from controller.rigs.dual_stage.design import fine_controller, refuse_unstable
 from controller.rigs.dual_stage.identification import IDENTIFICATION
 from controller.rigs.dual_stage.law import DualStageLaw, Phase
 from controller.rigs.dual_stage.metrics import circle_metrics, move_metrics, step_metrics_of
@@ -32,7 +32,7 @@ SCHEDULING = ("on", "off")
 
 def load_config(path: str, period_s: float | None) -> DualStageControllerConfig:
     config = load_dual_stage_controller_config(path, period_s=period_s)
-    fine_controller(config)  # synthesised now, before any SYNC, and kept for the jobs
+    refuse_unstable(config)  # synthesised now, before any SYNC, kept for the jobs, and checked
     return config
 
 
