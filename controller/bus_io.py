@@ -119,7 +119,8 @@ class ControllerBus:
         than n cycles old): which SYNC it answers is its own count. Its answer travels in the
         burst of the answers that are awaited, so what already arrived is taken too."""
         feedback = CycleFeedback()
-        self._receive_until(feedback, lambda fb: not self._awaited(fb), deadline, clock)
+        awaited_in = self.is_complete if not self._slow_drives else lambda fb: not self._awaited(fb)
+        self._receive_until(feedback, awaited_in, deadline, clock)
         if self.is_complete(feedback):
             feedback.complete_at = clock()
         if self._slow_drives:
@@ -173,6 +174,10 @@ class ControllerBus:
             self._route[decoded.name](feedback, decoded)
 
     def is_complete(self, feedback: CycleFeedback) -> bool:
+        if not self._slow_drives:  # every drive answers every SYNC: counting is enough (once per frame)
+            return len(feedback.statuswords) == len(self.config.drives) and len(feedback.sensors) == len(
+                self.config.sensors
+            )
         return not self.missing(feedback)
 
     def missing(self, feedback: CycleFeedback) -> list[str]:

@@ -280,7 +280,7 @@ class ControlLoop:
             if all(is_disabled(s) for s in self._statuses.values()):
                 log.info("all drives disabled")
                 return
-            if give_up_when_silent and all(r in self.bus.missing(feedback) for r in self.config.drives):
+            if give_up_when_silent and set(self.config.drives) <= set(self.bus.missing(feedback)):
                 self._cycle(self._disable_voltage_commands, wait_s=self.period)
                 log.warning("no drive answers: voltage removed without confirmation")
                 return

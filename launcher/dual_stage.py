@@ -36,7 +36,6 @@ AXES = ("x", "y", "alpha")
 PAPER_STEP = {"x": (2.66, 0.016), "y": (4.69, 0.022), "alpha": (6.12, 0.010)}  # overshoot %, settling s (Fig. 13)
 CIRCLE_TILTS_DEG = (0.0, 45.0, -45.0)
 PAPER_SN_GAIN_DB = (5.33, 1.31)  # Fig. 16: what scheduling gained in the S/N of overshoot and of settling
-STEP_WINDOW_S = 0.1  # the config's step_window_s: a step that never settles is counted at it
 POSES = tuple((x, alpha) for x in (-2e-3, 0.0, 2e-3) for alpha in (-45.0, 0.0, 45.0))
 
 
@@ -74,7 +73,8 @@ def step_job(axis: str, pose_x: float = 0.0, pose_alpha_deg: float = 0.0, schedu
 
 def step_rows(results: list[dict], delay: str) -> list[dict]:
     return [{"axis": r["axis"], "delay": delay, "overshoot_percent": r["metrics"]["overshoot_percent"],
-             "settling_s": r["metrics"]["settling_time_s"], "pose": r["pose"], "scheduling": r["design"]["scheduling"]}
+             "settling_s": r["metrics"]["settling_time_s"], "window_s": r["metrics"]["window_s"], "pose": r["pose"],
+             "scheduling": r["design"]["scheduling"]}
             for r in results]
 
 
@@ -122,15 +122,15 @@ def signal_to_noise_db(values: list[float]) -> float:
     return -10.0 * math.log10(sum(v * v for v in values) / len(values))
 
 
-def schedule_summary(rows: list[dict], window_s: float) -> dict:
+def schedule_summary(rows: list[dict]) -> dict:
     """Eq (14) over every pose and axis, scheduling on and off: overshoot in %, settling in s (a
-    step that never settles counted at the window's length)."""
+    step that never settles counted at its window's length)."""
     summary = {}
     for on in (True, False):
         chosen = [r for r in rows if r["scheduling"] is on]
         summary["on" if on else "off"] = {
             "overshoot_sn_db": signal_to_noise_db([r["overshoot_percent"] for r in chosen]),
-            "settling_sn_db": signal_to_noise_db([window_s if r["settling_s"] is None else r["settling_s"] for r in chosen]),
+            "settling_sn_db": signal_to_noise_db([r["window_s"] if r["settling_s"] is None else r["settling_s"] for r in chosen]),
         }
     return summary
 
@@ -143,7 +143,7 @@ def schedule_markdown(rows: list[dict]) -> str:
             on, off = keyed[(x, round(alpha), axis, True)], keyed[(x, round(alpha), axis, False)]
             lines.append(f"| {x * 1e3:g} mm, {alpha:g} deg | {axis} | {on['overshoot_percent']:.2f} / "
                          f"{off['overshoot_percent']:.2f} % | {_ms(on['settling_s'])} / {_ms(off['settling_s'])} |")
-    sn = schedule_summary(rows, STEP_WINDOW_S)
+    sn = schedule_summary(rows)
     lines.append(f"| eq (14) S/N over all, on / off | | {sn['on']['overshoot_sn_db']:.2f} / {sn['off']['overshoot_sn_db']:.2f} dB "
                  f"(paper: {PAPER_SN_GAIN_DB[0]} dB better on) | {sn['on']['settling_sn_db']:.2f} / "
                  f"{sn['off']['settling_sn_db']:.2f} dB (paper: {PAPER_SN_GAIN_DB[1]} dB better on) |")
@@ -172,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     text = (steps_markdown(steps) + "\n" + move_markdown(move) + "\n" + circles_markdown(circles)
             + ("\n" + schedule_markdown(schedule) if schedule else ""))
     tables = {"steps": steps, "move": move["metrics"], "circles": [c["metrics"] | {"alpha_rad": c["alpha_rad"]} for c in circles],
-              "schedule": schedule, "schedule_sn_db": schedule_summary(schedule, STEP_WINDOW_S) if schedule else None}
+              "schedule": schedule, "schedule_sn_db": schedule_summary(schedule) if schedule else None}
     (out / "dual_stage_tables.json").write_text(json.dumps(tables, indent=2) + "\n")
     (out / "dual_stage_tables.md").write_text(text)
     print(text, end="")

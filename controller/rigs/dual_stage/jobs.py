@@ -17,7 +17,6 @@ from __future__ import annotations
 import math
 from typing import Any
 
-
 from controller.results import common_results, write_trace_csv
 from controller.rig import RESET, ContinuedLaw, Job, JobContext, JobOutcome, Parameter, identification_plan, run_identification_job
 from controller.rigs.dual_stage.config import AXES, DualStageControllerConfig, load_dual_stage_controller_config
@@ -103,7 +102,7 @@ def _move(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
     duration = p["duration"] or config.scenario.duration_s
     run = ctx.closed_loop(law, _constant(target), duration)  # point to point: each drive at its own speed
     last_t = (len(run.trace.t) - 1) * config.timing.period_s
-    inner = law.law if isinstance(law, ContinuedLaw) else law
+    inner = _inner(law)
 
     def report() -> tuple[bool, str, dict]:
         results = {"rig": "dual_stage", **common_results(config, ctx.pacing, run, ctx.bus), "design": inner.design(),
@@ -165,11 +164,12 @@ def _circle(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
     lap_s = 2 * math.pi * radius / feed
     law = _continued(ctx, config)
     inner = _inner(law)
+    switches_before = len(inner.log.switches)  # a done logged before this job does not count
     lap_from: list[float] = []
 
     def reference(t: float) -> dict[str, float]:
         if not lap_from:
-            if not any(phase == "done" for _, phase in _switches(inner, law)):  # done in this job, at the start
+            if Phase.DONE not in (phase for _, phase in inner.log.switches[switches_before:]):
                 return first  # point to point to the start
             lap_from.append(t)
         angle = feed / radius * (t - lap_from[0])
