@@ -404,6 +404,7 @@ class Daemon:
             code = 1
             try:
                 os.close(read_end)
+                _yield_to_the_loop()
                 passed, verdict, results = outcome.report()
                 write_json(out / "results.json", {**results, **entry, "passed": passed, "verdict": verdict,
                                                   "state": State.DONE.value})
@@ -613,6 +614,16 @@ class _NoLaw:
 
     def update(self, t, references, measurements):
         return {}
+
+
+def _yield_to_the_loop() -> None:
+    """The report child runs only on CPU time the realtime loop leaves idle (SCHED_IDLE): on a
+    2-vCPU machine a report computed beside two daemons otherwise delays the holding loop's
+    SYNCs and commands by milliseconds. Where the policy is not available, the lowest nice."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):
+        os.nice(19)
 
 
 def _describe(parameters: dict[str, Any]) -> str:
