@@ -9,6 +9,7 @@ its request counter: the one after the counter the status answers.
 
 from __future__ import annotations
 
+import argparse
 import math
 import os
 import signal
@@ -24,6 +25,7 @@ import cantools
 
 from canwire.bus import LEAN_INTERFACE, fresh_bus_arguments, open_bus, resolve_bus_config
 from canwire.config import load_toml
+from canwire.daemon import finite_non_negative, positive
 from canwire.crc8 import crc8_sae_j1850
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -212,6 +214,21 @@ class Host:
 
 def _bound(value: float | None, unbounded: str) -> str:
     return unbounded if value is None else f"{value:g}"
+
+
+def add_pacing_options(parser: argparse.ArgumentParser) -> None:
+    """--pacing, --period and --busy-poll-us, which a launcher hands to both daemons."""
+    parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep", help="default: %(default)s")
+    parser.add_argument("--period", type=positive, help="control period in s (both daemons)")
+    parser.add_argument("--busy-poll-us", type=finite_non_negative, default=0.0,
+                        help="both daemons poll the bus without sleeping where a frame is due (see canrig controller "
+                             "--help); what holds 1 kHz realtime on a machine whose idle CPUs halt (default: 0, off)")
+
+
+def pacing_arguments(args: argparse.Namespace) -> list[str]:
+    """The daemons' flags for add_pacing_options' options."""
+    flags = ["--pacing", args.pacing] + (["--period", str(args.period)] if args.period is not None else [])
+    return flags + (["--busy-poll-us", f"{args.busy_poll_us:g}"] if args.busy_poll_us else [])
 
 
 def bus_arguments(interface: str = LEAN_INTERFACE, channel: str | None = None) -> list[str]:

@@ -17,8 +17,8 @@ import sys
 from pathlib import Path
 
 from canwire.bus import LEAN_INTERFACE
-from canwire.daemon import finite_non_negative, positive
-from launcher.host import HostError, bus_arguments, run_one_job
+from canwire.daemon import finite_non_negative
+from launcher.host import HostError, add_pacing_options, bus_arguments, pacing_arguments, run_one_job
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "fine_stage"
 JOB_TIMEOUT_S = 3600.0
@@ -28,8 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="canrig run identify", description=__doc__.splitlines()[0],
                                      epilog="Other options go to the controller daemon (see canrig controller --help).")
     parser.add_argument("--out", default="results/identify", help="directory for data, plots and logs (default: %(default)s)")
-    parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep", help="default: %(default)s")
-    parser.add_argument("--period", type=positive, help="control period in s (both daemons)")
+    add_pacing_options(parser)
     parser.add_argument("--command-delay", type=finite_non_negative, help="lockstep: emulator's command delay after SYNC, s")
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
     parser.add_argument("--config", default=str(RIG_DIR / "identify.toml"), help="identification config (default: %(default)s)")
@@ -44,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     args, passthrough = build_parser().parse_known_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    common = ["--pacing", args.pacing] + (["--period", str(args.period)] if args.period is not None else [])
+    common = pacing_arguments(args)
     emulator_args = ["--config", args.emulator_config, *common, "--results", str(out / "emulator.json")]
     if args.command_delay is not None:
         emulator_args += ["--command-delay", str(args.command_delay)]

@@ -15,8 +15,8 @@ import sys
 from pathlib import Path
 
 from canwire.bus import LEAN_INTERFACE
-from canwire.daemon import finite_non_negative, positive
-from launcher.host import HostError, bus_arguments, keep_plot_and_trace, run_one_job
+from canwire.daemon import finite_non_negative
+from launcher.host import HostError, add_pacing_options, bus_arguments, keep_plot_and_trace, pacing_arguments, run_one_job
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "fine_stage"
 PAPER_L_FX = (0.0, 0.033, 0.051)  # CoR-driven, between, CoG-driven (paper 000, section 5)
@@ -26,12 +26,11 @@ JOB_TIMEOUT_S = 600.0
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="canrig run step", description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="results", help="directory for results, plots and logs (default: %(default)s)")
-    parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep", help="default: %(default)s")
+    add_pacing_options(parser)
     parser.add_argument("--L-fx", dest="L_fx", type=float, nargs="+", default=list(PAPER_L_FX), help="m (default: %(default)s)")
     parser.add_argument("--decoupling", choices=("config", "thrust_distribution", "precompensator"), default="config")
     parser.add_argument("--amplitude", type=float, default=0.0, help="step in m (default: the config's step_m)")
     parser.add_argument("--duration", type=float, default=0.0, help="s (default: the config's duration_s)")
-    parser.add_argument("--period", type=positive, help="control period in s (both daemons)")
     parser.add_argument("--command-delay", type=finite_non_negative, help="lockstep: emulator's command delay after SYNC, s")
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
     parser.add_argument("--controller-config", default=str(RIG_DIR / "controller.toml"))
@@ -43,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
 def run_one(args: argparse.Namespace, L_fx: float, out: Path) -> dict:
     """One emulator + controller pair for one L_fx; the step job's results."""
     tag = f"L_fx_{L_fx:.3f}"
-    common = ["--pacing", args.pacing] + (["--period", str(args.period)] if args.period is not None else [])
+    common = pacing_arguments(args)
     emulator_args = ["--config", args.emulator_config, *common, "--results", str(out / f"emulator_{tag}.json")]
     if args.command_delay is not None:
         emulator_args += ["--command-delay", str(args.command_delay)]

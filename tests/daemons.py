@@ -170,7 +170,7 @@ def job_arguments(controller_args: tuple[str, ...]) -> tuple[list[str], dict, di
     args = list(controller_args)
     while args:
         flag = args.pop(0)
-        if flag in ("--pacing", "--period"):
+        if flag in ("--pacing", "--period", "--busy-poll-us"):
             daemon += [flag, args.pop(0)]
         elif flag == "--L-fx":
             parameters["L_fx"] = float(args.pop(0))
@@ -283,11 +283,20 @@ def realtime_held(run: Run, max_incomplete_fraction: float) -> tuple[bool, str]:
     return incomplete <= max_incomplete_fraction, f"{incomplete:.0%} of cycles incomplete"
 
 
-def one_delay_stands_for(delays: dict, period_s: float, missed_in_transient: int = 0) -> tuple[bool, str]:
-    """Can one constant lockstep delay stand for a realtime run's timing? Only if 99 % of its
-    commands (`delays`: the emulator's command_delay_after_sync_s) came within the period of the
-    SYNC they answer, and no cycle of the compared transient went without feedback (the law then
-    held its command, which no lockstep run does)."""
-    how = (f"SYNC-to-command delay p50 {1e3 * delays['p50']:.2f} ms, p99 {1e3 * delays['p99']:.2f} ms "
-           f"(period {1e3 * period_s:g} ms), {missed_in_transient} cycles without feedback in the transient")
-    return delays["p99"] < period_s and missed_in_transient == 0, how
+MAX_LATE_COMMAND_FRACTION = 0.01  # cycles whose commands went out after the next SYNC was due
+
+
+def one_delay_stands_for(cycle_time: dict, period_s: float, missed_in_transient: int = 0) -> tuple[bool, str]:
+    """Can one constant lockstep delay stand for a realtime job's timing? Only if 99 % of the
+    job's cycles sent their commands before the next SYNC was due (`cycle_time`: the job's
+    results, whose deadline misses are those cycles: a command after the next SYNC is a delay of
+    more than a period, which no single lockstep delay stands for), and no cycle of the compared
+    transient went without feedback (the law then held its command, which no lockstep run does).
+    The job's own cycles, not the emulator's lifetime: the hold around a job (its report is
+    computed meanwhile) is not the experiment."""
+    late = cycle_time["deadline_misses"] / max(cycle_time["cycles"], 1)
+    busy = cycle_time["busy_s"]
+    how = (f"{late:.1%} of the cycles' commands after the next SYNC was due, SYNC to commands sent p50 "
+           f"{1e3 * busy['p50']:.2f} ms, p99 {1e3 * busy['p99']:.2f} ms (period {1e3 * period_s:g} ms), "
+           f"{missed_in_transient} cycles without feedback in the transient")
+    return late <= MAX_LATE_COMMAND_FRACTION and missed_in_transient == 0, how

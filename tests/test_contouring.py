@@ -180,33 +180,36 @@ def test_friction_identification_through_the_bus_recovers_the_emulated_levels(tm
         assert i["gain"] == pytest.approx(gain, rel=0.01), i
 
 
-XY_REALTIME_PERIOD_S = 0.004  # 250 Hz: what this 2-core machine holds over udp_multicast (README "Timing")
+# The realtime rates, as the fine stage's test: 1 kHz with both daemons busy-polling, 250 Hz without.
+XY_REALTIME_RATES = {"1kHz": (0.001, ("--busy-poll-us", "400")), "250Hz": (0.004, ())}
 XY_REALTIME_ATTEMPTS = 3
 
 
 @pytest.mark.processes
-def test_contouring_in_realtime_reaches_the_lockstep_contour_error(tmp_path):
-    """The servo-only circle in realtime at 250 Hz against lockstep at the SYNC-to-command delay
-    the realtime run showed: IAE and maximum of the contour error within 5 %.
+@pytest.mark.parametrize("rate", XY_REALTIME_RATES)
+def test_contouring_in_realtime_reaches_the_lockstep_contour_error(tmp_path, rate):
+    """The servo-only circle in realtime against lockstep at the SYNC-to-command delay the
+    realtime run showed: IAE and maximum of the contour error within 5 %.
 
-    Measured here (four runs): maximum within 0.2 %, IAE 1.3-2.3 % lower in realtime, because the
-    cycles without complete feedback (3-5 of 1071) have no true position and drop out of its sum.
-    The delay itself hardly matters at this table's speed (one period more changes the IAE by
-    0.3 %), so unlike the fine stage's test this does not tell the delays apart; it shows that the
-    contouring loop holds its lockstep result when the wall clock paces it. Precondition on the
-    machine as there (retried, then a skip with what was measured)."""
-    common = ("--period", str(XY_REALTIME_PERIOD_S))
+    Measured here at 250 Hz (four runs): maximum within 0.2 %, IAE 1.3-2.3 % lower in realtime,
+    because the cycles without complete feedback (3-5 of 1071) have no true position and drop out
+    of its sum. The delay itself hardly matters at this table's speed (one period more changes the
+    IAE by 0.3 %), so unlike the fine stage's test this does not tell the delays apart; it shows
+    that the contouring loop holds its lockstep result when the wall clock paces it. Precondition
+    on the machine as there (retried, then a skip with what was measured)."""
+    period, busy_poll = XY_REALTIME_RATES[rate]
+    common = ("--period", str(period))
     for _attempt in range(XY_REALTIME_ATTEMPTS):
-        realtime = run_pair(tmp_path / "rt", *common, "--pacing", "realtime", rig="xy_table",
-                            emulator_args=("--pacing", "realtime", *common))
+        realtime = run_pair(tmp_path / "rt", *common, "--pacing", "realtime", *busy_poll, rig="xy_table",
+                            emulator_args=("--pacing", "realtime", *common, *busy_poll))
         held, how = realtime_held(realtime, 0.03)
         if held:
-            held, timing = one_delay_stands_for(realtime.emulator["command_delay_after_sync_s"], XY_REALTIME_PERIOD_S)
+            held, timing = one_delay_stands_for(realtime.controller["cycle_time"], period)
             how = f"{how}, {timing}"
         if held:
             break
     else:
-        pytest.skip(f"machine too loaded to hold 250 Hz realtime in {XY_REALTIME_ATTEMPTS} attempts; last: {how}")
+        pytest.skip(f"machine too loaded to hold {1 / period:.0f} Hz realtime in {XY_REALTIME_ATTEMPTS} attempts; last: {how}")
     delay = realtime.emulator["command_delay_after_sync_s"]["p50"]
     lockstep = run_pair(tmp_path / "ls", *common, rig="xy_table", emulator_args=(*common, "--command-delay", str(delay)))
     assert lockstep.returncode == 0, lockstep.stderr

@@ -14,7 +14,7 @@ import sys
 import numpy as np
 import pytest
 
-from daemons import ROOT, LeanChannel, env, one_delay_stands_for, start_emulator, stop, wait_for_line, EMULATOR_READY
+from daemons import ROOT, MAX_LATE_COMMAND_FRACTION, LeanChannel, env, start_emulator, stop, wait_for_line, EMULATOR_READY
 
 pytestmark = pytest.mark.processes
 IDENTIFY_TOML = ROOT / "rigs" / "fine_stage" / "identify.toml"
@@ -108,30 +108,43 @@ def test_stepped_sine_identification_through_the_bus_meets_the_tolerance(tmp_pat
         assert np.all(np.array(table["pairs"][pair]["coherence"]) > 0.99), pair
 
 
-REALTIME_TOML = ROOT / "rigs" / "fine_stage" / "identify_250hz.toml"
-REALTIME_PERIOD_S = 0.004
+# The realtime rates: 250 Hz as the machine's daemons run by default, and the papers' 1 kHz with
+# both busy-polling and the drives in cyclic synchronous mode (a setpoint takes effect at the
+# next SYNC: the loop delay is the model's one period whatever a command's arrival jitter).
+# Checked up to: at 250 Hz, where a +-1 ms jitter of the realtime loop delay costs < 4 deg; at
+# 1 kHz, where the few commands that come a period late (the precondition allows 1 % of the
+# cycles) shift the phase by a few degrees at most (each shifts its cycle's input by 360 f T:
+# 18 deg at 50 Hz; measured with 0.44 % late: within 3.5 deg to 56 Hz, 6.4 deg at 100 Hz).
+REALTIME_RATES = {
+    "250Hz": {"period_s": 0.004, "config": "identify_250hz.toml", "emulator": "emulator.toml", "flags": (),
+              "checked_max_hz": 10.0},
+    "1kHz": {"period_s": 0.001, "config": "identify_1khz.toml", "emulator": "emulator_synchronous.toml",
+             "flags": ("--busy-poll-us", "400"), "checked_max_hz": 50.0},
+}
 REALTIME_ATTEMPTS = 2
-REALTIME_PERIODS = 6  # analysed: the config's (see identify_250hz.toml), named here for the cycle count
-REALTIME_MAX_INCOMPLETE = 0.02  # more than this and the machine did not hold 250 Hz: skip, saying so
-REALTIME_CHECKED_MAX_HZ = 10.0  # where a +-1 ms jitter of the realtime loop delay costs < 4 deg
+REALTIME_PERIODS = 6  # analysed: the configs' (see identify_250hz.toml), named here for the cycle count
+REALTIME_MAX_INCOMPLETE = 0.02  # more than this and the machine did not hold the rate: skip, saying so
 
 
-def test_realtime_identification_at_250_hz_agrees_with_the_model_at_low_frequency(tmp_path):
-    """The whole command (canrig-identify) in realtime: the delay is then the machine's, not one
-    period, so only the lines up to 10 Hz are held to the issue's 1 dB / 5 deg.
+@pytest.mark.parametrize("rate", REALTIME_RATES)
+def test_realtime_identification_agrees_with_the_model_at_low_frequency(tmp_path, rate):
+    """The whole command (canrig run identify) in realtime: the delay is then the machine's, not
+    one period, so only the lines up to the rate's checked_max_hz are held to the issue's 1 dB /
+    5 deg.
 
     The precondition on the machine (retried once, then a skip that says what it measured): few
-    incomplete cycles, and 99 % of the commands within the period of their SYNC (a command in
-    the next period is a delay the model's does not stand for)."""
+    incomplete cycles, and 99 % of the cycles with their commands out before the next SYNC (a
+    command in the next period is a delay the model's does not stand for)."""
+    setup = REALTIME_RATES[rate]
     for attempt in range(REALTIME_ATTEMPTS):
         out = tmp_path / f"attempt{attempt}"
-        held, how = _realtime_identification(out)
+        held, how = _realtime_identification(out, setup)
         if held:
             break
     else:
-        pytest.skip(f"250 Hz realtime not held here in {REALTIME_ATTEMPTS} attempts; last: {how}")
+        pytest.skip(f"{1 / setup['period_s']:.0f} Hz realtime not held here in {REALTIME_ATTEMPTS} attempts; last: {how}")
     table = json.loads((out / "identification.json").read_text())["runs"][0]["frequency_response"]
-    low = np.array(table["freqs_hz"]) <= REALTIME_CHECKED_MAX_HZ
+    low = np.array(table["freqs_hz"]) <= setup["checked_max_hz"]
     for pair in PAIRS:
         data = table["pairs"][pair]
         db = (np.array(data["mag_db"]) - np.array(data["model_mag_db"]))[low]
@@ -140,19 +153,20 @@ def test_realtime_identification_at_250_hz_agrees_with_the_model_at_low_frequenc
         assert np.all(np.abs(deg) <= 5.0), (pair, deg, how)
 
 
-def _realtime_identification(out) -> tuple[bool, str]:
-    """One realtime canrig-identify run: did the machine hold it, and what it measured."""
-    command = [sys.executable, "-m", "launcher.identify", "--config", str(REALTIME_TOML), "--period", str(REALTIME_PERIOD_S),
-               "--pacing", "realtime", "--out", str(out), "--settle-periods", "1", "--periods", str(REALTIME_PERIODS),
-               "--no-plots", "--json"]
+def _realtime_identification(out, setup: dict) -> tuple[bool, str]:
+    """One realtime identification run: did the machine hold it, and what it measured."""
+    period = setup["period_s"]
+    command = [sys.executable, "-m", "launcher.identify", "--config", str(ROOT / "rigs" / "fine_stage" / setup["config"]),
+               "--emulator-config", str(ROOT / "rigs" / "fine_stage" / setup["emulator"]), "--period", str(period),
+               "--pacing", "realtime", *setup["flags"], "--out", str(out), "--settle-periods", "1",
+               "--periods", str(REALTIME_PERIODS), "--no-plots", "--json"]
     done = subprocess.run(command, capture_output=True, text=True, env=env(), cwd=ROOT, timeout=300)
     assert done.returncode in (0, 1), done.stderr  # 1: the 1-100 Hz check failed, which realtime may
     if done.returncode == 1 and "feedback_lost" in done.stderr:  # a loaded machine dropped the loop
         return False, done.stderr.strip().splitlines()[-1]
     report = json.loads(done.stdout)
-    assert report["pacing"] == "realtime" and report["period_s"] == REALTIME_PERIOD_S
-    cycles = 2 * (1 + REALTIME_PERIODS) * 250  # two experiments, 250 cycles per multisine period
-    incomplete = report["incomplete_feedback_cycles"] / cycles
-    delays = json.loads((out / "emulator.json").read_text())["command_delay_after_sync_s"]
-    fits, timing = one_delay_stands_for(delays, REALTIME_PERIOD_S)
-    return incomplete <= REALTIME_MAX_INCOMPLETE and fits, f"{incomplete:.1%} of cycles without complete feedback, {timing}"
+    assert report["pacing"] == "realtime" and report["period_s"] == period
+    cycles = 2 * (1 + REALTIME_PERIODS) * round(1.0 / period)  # two experiments, 1 s multisine periods
+    incomplete, late = report["incomplete_feedback_cycles"] / cycles, report["deadline_misses"] / cycles
+    held = incomplete <= REALTIME_MAX_INCOMPLETE and late <= MAX_LATE_COMMAND_FRACTION
+    return held, f"{incomplete:.1%} of cycles without complete feedback, {late:.1%} with their commands after the next SYNC"

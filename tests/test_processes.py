@@ -38,7 +38,10 @@ from daemons import (
 pytestmark = pytest.mark.processes
 SHORT = ("--duration", "0.4")
 JUNK_SPACING_S = 0.004
-REALTIME_PERIOD_S = 0.004  # 250 Hz: what this 2-core machine holds over udp_multicast (README "Timing")
+# The realtime rates compared with lockstep: the papers' 1 kHz, with both daemons busy-polling
+# (on this VM an idle vCPU halts, and waking it costs a third of a period: README "Timing"), and
+# 250 Hz without, which this machine holds under more load than 1 kHz.
+REALTIME_RATES = {"1kHz": (0.001, ("--busy-poll-us", "400")), "250Hz": (0.004, ())}
 
 
 def metrics(results: dict, source: str = "true") -> dict:
@@ -248,49 +251,51 @@ STEP_AT_S = 0.1
 TRANSIENT_S = 0.1  # the rise and overshoot of x (it settles within 2 % in about 60 ms)
 
 
-def test_realtime_and_lockstep_agree_when_their_delays_agree(tmp_path):
+@pytest.mark.parametrize("rate", REALTIME_RATES)
+def test_realtime_and_lockstep_agree_when_their_delays_agree(tmp_path, rate):
     """Realtime first; then lockstep with the SYNC-to-command delay the realtime run showed.
 
     Tolerances: realtime jitters (the delay's p99 is several times its median here), so the
     trajectories are compared, not bit for bit: x within 2 % of the step (RMS), theta_y within
-    25 % of its peak (RMS). Measured on this machine under load: 0.5 % and 7 %. The step comes
-    late (0.1 s), after the first cycles in which a cold process may answer late.
+    25 % of its peak (RMS). Measured on this machine under load at 250 Hz: 0.5 % and 7 %. The
+    step comes late (0.1 s), after the first cycles in which a cold process may answer late.
 
     The precondition on the machine (retried, then a skip that says what it measured): few
-    incomplete cycles, 99 % of the commands within the period of their SYNC (a command in the
-    next period is one that no single lockstep delay stands for), and no incomplete cycle in the
-    step's transient. One CI run drifted to 3.1 % in x (its delays were not reported); a run here
-    to 2.35 % with its delays within the period and only 2 incomplete cycles, one of them the
-    step's own: the law then held its command, the whole rise came a period late, and no
-    lockstep run, which never misses a cycle, can be that experiment.
+    incomplete cycles, 99 % of the job's cycles with their commands out before the next SYNC
+    (a command in the next period is one that no single lockstep delay stands for), and no
+    incomplete cycle in the step's transient. One CI run drifted to 3.1 % in x (its delays were
+    not reported); a run here to 2.35 % with its delays within the period and only 2 incomplete
+    cycles, one of them the step's own: the law then held its command, the whole rise came a
+    period late, and no lockstep run, which never misses a cycle, can be that experiment.
 
     And the delay is what makes them agree: lockstep with the delay one period longer is at
     least three times further from the realtime run (measured here: 15-30 times).
     """
+    period, busy_poll = REALTIME_RATES[rate]
     config = tmp_path / "controller.toml"
     config.write_text(f'extends = "{ROOT / "rigs" / "fine_stage" / "controller.toml"}"\n'
                       f"[scenario]\nstep_at_s = {STEP_AT_S}\nduration_s = 1.0\n")
-    common = ("--period", str(REALTIME_PERIOD_S), "--L-fx", "0.0")
+    common = ("--period", str(period), "--L-fx", "0.0")
     for _attempt in range(REALTIME_ATTEMPTS):  # a precondition on the machine, retried; never the assertions
-        realtime = run_pair(tmp_path / "rt", *common, "--pacing", "realtime", "--trace", str(tmp_path / "rt.csv"),
-                            emulator_args=("--pacing", "realtime", "--period", str(REALTIME_PERIOD_S)),
+        realtime = run_pair(tmp_path / "rt", *common, "--pacing", "realtime", *busy_poll, "--trace", str(tmp_path / "rt.csv"),
+                            emulator_args=("--pacing", "realtime", "--period", str(period), *busy_poll),
                             controller_config=config)
         held, how = realtime_held(realtime, MAX_INCOMPLETE_FRACTION)
         if held:
             missed = cycles_missed_in(read_trace(tmp_path / "rt.csv"), STEP_AT_S, TRANSIENT_S)
-            held, timing = one_delay_stands_for(realtime.emulator["command_delay_after_sync_s"], REALTIME_PERIOD_S, missed)
+            held, timing = one_delay_stands_for(realtime.controller["cycle_time"], period, missed)
             how = f"{how}, {timing}"
         if held:
             break
     else:
-        pytest.skip(f"machine too loaded to hold {1 / REALTIME_PERIOD_S:.0f} Hz realtime in "
+        pytest.skip(f"machine too loaded to hold {1 / period:.0f} Hz realtime in "
                     f"{REALTIME_ATTEMPTS} attempts; last: {how}")
     delay = realtime.emulator["command_delay_after_sync_s"]["p50"]
     lockstep = run_pair(tmp_path / "ls", *common, "--trace", str(tmp_path / "ls.csv"),
-                        emulator_args=("--period", str(REALTIME_PERIOD_S), "--command-delay", str(delay)),
+                        emulator_args=("--period", str(period), "--command-delay", str(delay)),
                         controller_config=config)
     late = run_pair(tmp_path / "late", *common, "--trace", str(tmp_path / "late.csv"),
-                    emulator_args=("--period", str(REALTIME_PERIOD_S), "--command-delay", str(delay + REALTIME_PERIOD_S)),
+                    emulator_args=("--period", str(period), "--command-delay", str(delay + period)),
                     controller_config=config)
     assert lockstep.returncode == 0 and late.returncode == 0, lockstep.stderr + late.stderr
     rt, ls, off = (read_trace(tmp_path / f"{name}.csv") for name in ("rt", "ls", "late"))

@@ -421,15 +421,15 @@ def realtime(tmp_path_factory) -> CapturedRun:
 def test_realtime_on_vcan_agrees_with_lockstep_at_the_delay_it_showed(realtime, tmp_path):
     """The realtime run against lockstep with its median SYNC-to-command delay. Tolerances and
     preconditions as in the host suite's test: x within 2 % of the step (RMS), theta_y within
-    25 % of its peak; 99 % of the commands within their period, no missed cycle in the step's
-    transient (else a skip with what was measured)."""
+    25 % of its peak; 99 % of the job's cycles with their commands out before the next SYNC, no
+    missed cycle in the step's transient (else a skip with what was measured)."""
     period = _realtime_period_s()
-    delays = realtime.run.emulator["command_delay_after_sync_s"]
     step_at = _rig_toml(REALTIME_RIG, "controller")["scenario"]["step_at_s"]
-    fits, timing = one_delay_stands_for(delays, period, cycles_missed_in(read_trace(realtime.trace_path), step_at, TRANSIENT_S))
+    fits, timing = one_delay_stands_for(realtime.run.controller["cycle_time"], period,
+                                        cycles_missed_in(read_trace(realtime.trace_path), step_at, TRANSIENT_S))
     if not fits:
         pytest.skip(f"the realtime run's timing is not one lockstep delay: {timing}")
-    delay = delays["p50"]
+    delay = realtime.run.emulator["command_delay_after_sync_s"]["p50"]
     lockstep_run = run_pair(tmp_path, "--L-fx", "0.0", "--trace", str(tmp_path / "trace.csv"), rig=REALTIME_RIG,
                             emulator_args=("--command-delay", str(delay)), bus=BUS, timeout_s=HANG_S)
     assert lockstep_run.returncode == 0, lockstep_run.stderr

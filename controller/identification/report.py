@@ -83,6 +83,9 @@ def common_report(
         "periods": {"settle": ident.settle_periods, "analysed": ident.periods, "length_s": ident.multisine_period_s},
         "frames": cbus.codec.stats.as_dict(),
         "incomplete_feedback_cycles": sum(r.timing.incomplete_feedback for item in identified for r in item.runs),
+        # realtime: cycles whose commands went out after the next SYNC was due (a loop delay of
+        # more than a period, which the model's delay does not stand for)
+        "deadline_misses": sum(r.timing.deadline_misses for item in identified for r in item.runs),
     }
 
 
