@@ -53,9 +53,8 @@ TARGETS = {"miss_over_floor": 2.0, "miss_percent": 1.0, "lateness_p99_over_floor
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="canrig benchmark", description=__doc__.splitlines()[0])
     parser.add_argument("--period", type=positive, default=0.001, help="control period in s (default %(default)s)")
-    parser.add_argument("--realtime-seconds", type=float, default=25.0,
-                        help="realtime run and floor loop length, s; at most 25.5, what the step job's duration "
-                             "signal holds (default %(default)s)")
+    parser.add_argument("--realtime-seconds", type=positive, default=60.0,
+                        help="realtime run and floor loop length, s (default %(default)s)")
     parser.add_argument("--lockstep-seconds", type=float, default=5.0, help="lockstep run, simulated s (default %(default)s)")
     parser.add_argument("--sleep-seconds", type=float, default=3.0, help="sleep-only loop, s (default %(default)s)")
     parser.add_argument("--busy-poll-us", type=float, default=400.0,
@@ -92,7 +91,11 @@ def run_pair(bus_config: dict, pacing: str, args: argparse.Namespace, duration: 
     stem = f"{bus_config['interface']}_{pacing}_poll{busy_poll_us:g}"
     common = ["--pacing", pacing, "--period", str(args.period)]
     poll = ["--busy-poll-us", str(busy_poll_us)] if busy_poll_us else []
-    emulator_config, controller_config = TIMING_CONFIGS[pacing]
+    emulator_config, base_controller_config = TIMING_CONFIGS[pacing]
+    # The job's length lives in a config of its own, not in the request: the step's duration
+    # signal holds 25.5 s at most, and the benchmark runs longer than that.
+    controller_config = workdir / f"controller_{stem}.toml"
+    controller_config.write_text(f'extends = "{base_controller_config}"\n\n[scenario]\nduration_s = {duration!r}\n')
     emulator_json = workdir / f"emulator_{stem}.json"
     emulator_args = ["--config", str(emulator_config), *common, *poll, "--results", str(emulator_json)]
     daemons = Daemons(workdir, stem, emulator_args, controller_config, [*common, *poll], bus_flags(bus_config))
@@ -106,7 +109,7 @@ def run_pair(bus_config: dict, pacing: str, args: argparse.Namespace, duration: 
                 if status.job_counter == counter and status.state == "running":
                     samples.append((time.monotonic(), {n: process_cpu_s(p.pid) for n, p in processes.items()}))
 
-            counter = host.send("step", duration=duration)
+            counter = host.send("step")  # duration 0: the config's
             status = host.wait(lambda s: s.job_counter == counter and s.state in ("done", "fault"),
                                120 + 30 * duration, f"ending job {counter}", sample_while_running)
     except HostError as exc:
