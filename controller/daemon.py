@@ -317,13 +317,16 @@ class Daemon:
 
     def _lost(self, outcome: Outcome, reason: str) -> None:
         log.error("%s: %s", outcome.value, reason)
+        self.loop.shut_down(outcome)  # feedback lost: voltage removed at once, the drives' states are unknown
+        self._after_shut_down(outcome)
+
+    def _after_shut_down(self, outcome: Outcome) -> None:
+        """The daemon's state after the rig was lost: reconnect if the feedback was, else fault."""
         if outcome is Outcome.FEEDBACK_LOST:
-            self.loop.shut_down(outcome)  # remove voltage at once: the drives' states are unknown
             self.reconnects += 1
             self.hold_law = None
             self._set_state(State.CONNECTING, JobError.FEEDBACK_LOST)
         else:
-            self.loop.shut_down(outcome)
             self._set_state(State.FAULT, FAULT_OF.get(outcome.value, JobError.DRIVE_FAULT))
 
     def _shut_down(self) -> None:
@@ -373,9 +376,10 @@ class Daemon:
 
     def _job_done(self, entry: dict, outcome: JobOutcome, out: Path) -> None:
         self.hold_law = outcome.hold
+        lost_after: Outcome | None = None  # the hold lost while the report was written
         if outcome.report is not None:
             if self.pacing is Pacing.REALTIME:
-                report = self._report_while_holding(entry, outcome, out)
+                report, lost_after = self._report_while_holding(entry, outcome, out)
                 if report is None:
                     return
                 outcome.passed, outcome.verdict = report["passed"], report["verdict"]
@@ -386,7 +390,7 @@ class Daemon:
             write_json(out / "results.json", {**outcome.results, **entry})
         self.history.append(entry)
         log.info("job %d %s done: %s", entry["request_counter"], entry["job"], outcome.verdict)
-        if outcome.reenable:
+        if lost_after is None and outcome.reenable:
             result, reason = self.loop.enable()
             if result is not None:
                 log.error("%s after job %d: %s", result.value, entry["request_counter"], reason)
@@ -394,10 +398,15 @@ class Daemon:
                 return
         self.progress = 1.0
         self._set_state(State.DONE, JobError.NONE)
+        if lost_after is not None:  # the job's end on the bus first, then the daemon's fault
+            self._after_shut_down(lost_after)
 
-    def _report_while_holding(self, entry: dict, outcome: JobOutcome, out: Path) -> dict | None:
+    def _report_while_holding(self, entry: dict, outcome: JobOutcome, out: Path) -> tuple[dict | None, Outcome | None]:
         """The job's report in a forked child (it only computes and writes files, never touches
-        the bus) while this process holds the rig; the child's {"passed", "verdict"}."""
+        the bus) while this process holds the rig: the child's {"passed", "verdict"} (None if it
+        failed), and why the hold was lost meanwhile, if it was. A hold lost after the job's last
+        cycle does not undo the job: its cycles and results are complete; the drives are shut
+        down at once, the report is still awaited, and the daemon's fault follows the job's end."""
         read_end, write_end = os.pipe()
         pid = os.fork()
         if pid == 0:  # the child
@@ -425,17 +434,19 @@ class Daemon:
             return not status and not self.stop()
 
         lost, reason = self._hold(child_running)
+        if lost is not None:
+            log.error("%s while job %d's report was written: %s", lost.value, entry["request_counter"], reason)
+            self.loop.shut_down(lost)
         if not status:
             status.append(os.waitpid(pid, 0)[1])
         with os.fdopen(read_end) as pipe:
             text = pipe.read()
-        if lost is not None:
-            self._job_failed(entry, lost.value, reason, out)
-            return None
         if status[0] != 0 or not text:
             self._job_failed(entry, "job_failed", "its report failed (see the log)", out)
-            return None
-        return json.loads(text)
+            if lost is not None:
+                self._after_shut_down(lost)
+            return None, lost
+        return json.loads(text), lost
 
     def _job_failed(self, entry: dict, outcome_value: str, reason: str, out: Path) -> None:
         error = FAULT_OF.get(outcome_value, JobError.JOB_FAILED)
