@@ -25,8 +25,8 @@ import cantools
 
 from canwire.bus import LEAN_INTERFACE, fresh_bus_arguments, open_bus, resolve_bus_config
 from canwire.config import load_toml
-from canwire.daemon import finite_non_negative, positive
 from canwire.crc8 import crc8_sae_j1850
+from canwire.daemon import finite_non_negative, positive
 
 ROOT = Path(__file__).resolve().parent.parent
 READY_TIMEOUT_S = 120.0  # a slow machine is slow to import numpy, scipy and cantools
