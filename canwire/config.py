@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 import math
 import tomllib
 from pathlib import Path
@@ -102,7 +103,9 @@ class Section:
         """This table, checked to hold no key but `keys` (a misspelt key fails, never ignored)."""
         unknown = sorted(set(self.values) - set(keys))
         if unknown:
-            raise self._fail(unknown[0], f"unknown key; expected one of {', '.join(keys)}")
+            closest = difflib.get_close_matches(unknown[0], keys, n=1)
+            hint = f"did you mean {closest[0]!r}? " if closest else ""
+            raise self._fail(unknown[0], f"unknown key; {hint}expected one of {', '.join(keys)}")
         return self
 
 

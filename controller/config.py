@@ -87,12 +87,21 @@ class BusMap:
         return names
 
 
+# The top-level tables every rig's controller config may have; a rig adds its own (its law's).
+# An identification config extends a controller config with [identification].
+SPINE_KEYS = ("rig", "dbc", "plant", "conventions", "e2e", "bus", "sync", "timing", "drives", "sensors",
+              "evaluation", "supervision", "identification")
+
+
 def bus_map_fields(
     top: Section, drive_roles: tuple[str, ...], sensor_roles: tuple[str, ...], overrides: dict,
-    evaluation_roles: tuple[str, ...] | None = None,
+    evaluation_roles: tuple[str, ...] | None = None, *, rig_keys: tuple[str, ...],
 ) -> dict[str, Any]:
     """The BusMap part of any rig's controller config (the scenario excepted), as keywords.
-    `evaluation_roles`: what the emulator-only frames may carry (default: the sensor roles' truth)."""
+    `evaluation_roles`: what the emulator-only frames may carry (default: the sensor roles' truth).
+    `rig_keys`: the rig's own top-level tables; any other key fails (a misspelt table would
+    silently take its defaults)."""
+    top.only(*SPINE_KEYS, *rig_keys)
     conventions = top.section("conventions").only("nmt_state_signal", "emcy_code_signal", "emcy_register_signal")
     e2e = top.section("e2e").only("counter_signal", "crc_signal")
     db = dbc_named_by(top)

@@ -105,6 +105,9 @@ CASES = [
     ("controller", "controller.toml", r"^bandwidth_hz = (.*)$", r"bandwidth_hz = \1\nbandwidth = 20.0", ["loops.x.bandwidth", "unknown key"]),
     ("controller", "controller.toml", r"^status_period_s = (.*)$", r"status_period_s = \1\nstatus_period = 0.5",
      ["supervision.status_period", "unknown key"]),
+    # unknown top-level keys and tables of the controller config, with the closest valid one
+    ("controller", "controller.toml", r'^rig = (.*)$', r'rig = \1\nbogus = 1', ["bogus", "unknown key"]),
+    ("controller", "controller.toml", r"^\[timing\]$", "[timming]\nx = 1\n\n[timing]", ["timming", "unknown key", "did you mean 'timing'"]),
     # unknown plant parameter (the plant file is shared, so both sides see it)
     ("emulator", "plant.toml", r"\Z", "M_x3 = 1.0\n", ["M_x3", "unknown"]),
     ("controller", "plant.toml", r"\Z", "M_x3 = 1.0\n", ["M_x3", "unknown"]),

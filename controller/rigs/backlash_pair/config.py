@@ -25,6 +25,8 @@ OUTPUT, GEAR_TORQUES, WALL_TORQUE = "output_rad", ("gear_1_torque", "gear_2_torq
 EVALUATION_ROLES = (OUTPUT, *GEAR_TORQUES, WALL_TORQUE)  # the emulator's truth frames, for evaluation only
 CONFIGURATIONS = ("conventional", "proposed")
 
+RIG_KEYS = ("twist", "bilateral", "limits", "observers", "scenario")  # the rig's own top-level tables in its controller config
+
 
 @dataclass(frozen=True)
 class TeleoperationScenario:
@@ -75,7 +77,7 @@ def load_backlash_controller_config(path: str | Path, **overrides: Any) -> Backl
     bilateral = top.section("bilateral").only("position_gain", "velocity_gain", "force_gain")
     limits = top.section("limits").only("command_limit")
     config = BacklashControllerConfig(
-        **bus_map_fields(top, drives, tuple(ANGLE_OF[d] for d in drives), overrides, evaluation),
+        **bus_map_fields(top, drives, tuple(ANGLE_OF[d] for d in drives), overrides, evaluation, rig_keys=RIG_KEYS),
         scenario=_scenario(top.section("scenario")),
         ratio=ratio,
         backlash_rad=math.radians(gear.positive("backlash_deg")),

@@ -22,6 +22,8 @@ FINE = ("piezo_1", "piezo_2", "piezo_3")  # drive roles: amplifier voltages
 AXES = ("x", "y", "alpha")  # sensor roles: the scales
 POSE_UNITS = np.array([1e-6, 1e-6, 1e-3])  # the fine design's units, um (x, y) and mrad (alpha), in SI
 
+RIG_KEYS = ("coarse", "fine", "supervisor", "scenario")  # the rig's own top-level tables in its controller config
+
 
 @dataclass(frozen=True)
 class Bands:
@@ -63,7 +65,7 @@ def load_dual_stage_controller_config(path: str | Path, **overrides: Any) -> Dua
     fine = top.section("fine").only("order", "voltage_limit_V", "weights")
     coarse = top.section("coarse").only("proportional", "integral_per_s", "limits_m")
     config = DualStageControllerConfig(
-        **bus_map_fields(top, (*COARSE, *FINE), AXES, overrides, evaluation_roles=()),
+        **bus_map_fields(top, (*COARSE, *FINE), AXES, overrides, evaluation_roles=(), rig_keys=RIG_KEYS),
         scenario=_scenario(top.section("scenario")),
         geometry=_geometry(plant.section("geometry")),
         fine_model=_fine_model(plant.section("fine")),

@@ -14,6 +14,8 @@ ACTUATOR_ROLES = ("f_x1", "f_x2", "tau_y")
 SENSOR_ROLES = ("x_m", "theta_y")
 DECOUPLING_MODES = ("thrust_distribution", "precompensator")
 
+RIG_KEYS = ("actuation", "loops", "scenario")  # the rig's own top-level tables in its controller config
+
 
 @dataclass(frozen=True)
 class Actuation:
@@ -55,7 +57,7 @@ def load_controller_config(path: str | Path, **overrides: float | str) -> Contro
     """Read and check the config; overrides replace actuation/timing keys (e.g. L_fx, period_s)."""
     top = load_toml(path)
     config = ControllerConfig(
-        **bus_map_fields(top, ACTUATOR_ROLES, SENSOR_ROLES, overrides),
+        **bus_map_fields(top, ACTUATOR_ROLES, SENSOR_ROLES, overrides, rig_keys=RIG_KEYS),
         scenario=_scenario(top.section("scenario"), overrides),
         model=parameters_named_by(top, "plant", FineStageModelParams.from_mapping),
         actuation=_actuation(top.section("actuation"), overrides),

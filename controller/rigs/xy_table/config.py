@@ -17,6 +17,8 @@ DRIVE_ROLES = ("u_x", "u_y")
 SENSOR_ROLES = ("x_m", "y_m")
 AXES = {"x": ("x_m", "u_x"), "y": ("y_m", "u_y")}  # axis -> (its position role, its drive role)
 
+RIG_KEYS = ("servo", "friction_compensation", "cross_coupling", "scenario")  # the rig's own top-level tables in its controller config
+
 
 @dataclass(frozen=True)
 class AxisModel:
@@ -52,7 +54,7 @@ def load_xy_controller_config(path: str | Path, **overrides: Any) -> XYControlle
     servo = top.section("servo").only("damping", "command_limit", "velocity_window")
     plant_values = parameters_named_by(top, "plant", lambda values: values)
     config = XYControllerConfig(
-        **bus_map_fields(top, DRIVE_ROLES, SENSOR_ROLES, overrides),
+        **bus_map_fields(top, DRIVE_ROLES, SENSOR_ROLES, overrides, rig_keys=RIG_KEYS),
         scenario=_scenario(top.section("scenario"), overrides),
         axes=_axes(top, plant_values),
         zero_velocity_band_m_s=_band(top, plant_values),
