@@ -20,7 +20,7 @@ from pathlib import Path
 
 from canwire.bus import LEAN_INTERFACE
 from canwire.daemon import finite_non_negative, positive
-from launcher.host import HostError, bus_arguments, keep_plot_and_trace, run_one_job
+from launcher.host import HostError, bus_arguments, keep_plot_and_trace, output_directory, run_one_job
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "backlash_pair"
 JOB_TIMEOUT_S = 900.0
@@ -59,7 +59,7 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="canrig run backlash", description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="results/backlash", help="directory for the table, plots and logs")
+    parser.add_argument("--out", type=output_directory, default="results/backlash", help="directory for the table, plots and logs")
     parser.add_argument("--cases", nargs="+", choices=[c.name for c in CASES], default=[c.name for c in CASES])
     parser.add_argument("--period", type=positive, help="control period in s (both daemons)")
     parser.add_argument("--command-delay", type=finite_non_negative, help="lockstep: the emulator's command delay after SYNC, s")

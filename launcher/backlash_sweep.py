@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 from launcher.backlash import CASES, Case, add_run_arguments, run_case
-from launcher.host import HostError
+from launcher.host import HostError, output_directory
 
 PERIODS_S = (0.0005, 0.001, 0.002)
 DELAYS_PERIODS = (0, 1, 2, 3, 4)
@@ -27,7 +27,7 @@ HELD_TRACKING_RAD = 0.3  # a tenth of the operator's 3 rad: beyond it the slave 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="canrig run backlash-sweep", description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="results/backlash_sweep", help="directory for the table and each point's logs")
+    parser.add_argument("--out", type=output_directory, default="results/backlash_sweep", help="directory for the table and each point's logs")
     parser.add_argument("--periods", type=float, nargs="+", default=list(PERIODS_S), help="control periods, s")
     parser.add_argument("--delays", type=int, nargs="+", default=list(DELAYS_PERIODS), help="command delays, periods")
     parser.add_argument("--configurations", nargs="+", choices=("conventional", "proposed"), default=["conventional", "proposed"])

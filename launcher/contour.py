@@ -20,7 +20,7 @@ from pathlib import Path
 
 from canwire.bus import LEAN_INTERFACE
 from canwire.daemon import positive
-from launcher.host import HostError, bus_arguments, env, run_one_job
+from launcher.host import HostError, bus_arguments, env, output_directory, run_one_job
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "xy_table"
 FEEDRATES_M_MIN = (0.88, 1.94)  # low and high, reconstructed (rigs/xy_table/controller.toml)
@@ -56,7 +56,7 @@ def configurations() -> list[Configuration]:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="canrig run contour", description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="results/contour", help="directory for the table, plots and logs")
+    parser.add_argument("--out", type=output_directory, default="results/contour", help="directory for the table, plots and logs")
     parser.add_argument("--feedrates", type=float, nargs="+", default=list(FEEDRATES_M_MIN), help="m/min")
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
     parser.add_argument("--controller-config", default=str(RIG_DIR / "controller.toml"))

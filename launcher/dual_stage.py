@@ -28,7 +28,7 @@ from pathlib import Path
 
 from canwire.bus import LEAN_INTERFACE
 from canwire.daemon import positive
-from launcher.host import Daemons, HostError, bus_arguments
+from launcher.host import Daemons, HostError, bus_arguments, output_directory
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "dual_stage"
 JOB_TIMEOUT_S = 600.0
@@ -41,7 +41,7 @@ POSES = tuple((x, alpha) for x in (-2e-3, 0.0, 2e-3) for alpha in (-45.0, 0.0, 4
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="canrig run dual-stage", description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="results/dual_stage", help="directory for the tables, results and logs")
+    parser.add_argument("--out", type=output_directory, default="results/dual_stage", help="directory for the tables, results and logs")
     parser.add_argument("--period", type=positive, default=0.001, help="control period in s (default %(default)s)")
     parser.add_argument("--schedule", action="store_true", help="also gain scheduling on and off over nine poses")
     parser.add_argument("-i", "--interface", default=LEAN_INTERFACE, help="default: %(default)s")

@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from canwire.bus import LEAN_INTERFACE
-from launcher.host import HostError, bus_arguments, run_one_job
+from launcher.host import HostError, bus_arguments, output_directory, run_one_job
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "xy_table"
 JOB_TIMEOUT_S = 600.0
@@ -18,7 +18,7 @@ JOB_TIMEOUT_S = 600.0
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="canrig run friction-id", description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="results/friction_id", help="directory for the results, plot and logs (default: %(default)s)")
+    parser.add_argument("--out", type=output_directory, default="results/friction_id", help="directory for the results, plot and logs (default: %(default)s)")
     parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep", help="default: %(default)s")
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
     parser.add_argument("--controller-config", default=str(RIG_DIR / "controller.toml"))

@@ -15,6 +15,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -214,6 +215,19 @@ class Host:
 
 def _bound(value: float | None, unbounded: str) -> str:
     return unbounded if value is None else f"{value:g}"
+
+
+def output_directory(text: str) -> Path:
+    """--out: the directory, created and checked writable at start (one line and status 2, not
+    a traceback after the whole run)."""
+    path = Path(text)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as exc:
+        raise argparse.ArgumentTypeError(f"cannot write results to {text}: {exc.strerror or exc}") from None
+    return path
 
 
 def add_pacing_options(parser: argparse.ArgumentParser) -> None:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from canwire.bus import LEAN_INTERFACE
 from canwire.daemon import finite_non_negative
-from launcher.host import HostError, add_pacing_options, bus_arguments, pacing_arguments, run_one_job
+from launcher.host import HostError, add_pacing_options, bus_arguments, output_directory, pacing_arguments, run_one_job
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "fine_stage"
 JOB_TIMEOUT_S = 3600.0
@@ -27,7 +27,7 @@ JOB_TIMEOUT_S = 3600.0
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="canrig run identify", description=__doc__.splitlines()[0],
                                      epilog="Other options go to the controller daemon (see canrig controller --help).")
-    parser.add_argument("--out", default="results/identify", help="directory for data, plots and logs (default: %(default)s)")
+    parser.add_argument("--out", type=output_directory, default="results/identify", help="directory for data, plots and logs (default: %(default)s)")
     add_pacing_options(parser)
     parser.add_argument("--command-delay", type=finite_non_negative, help="lockstep: emulator's command delay after SYNC, s")
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))

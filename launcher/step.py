@@ -16,7 +16,7 @@ from pathlib import Path
 
 from canwire.bus import LEAN_INTERFACE
 from canwire.daemon import finite_non_negative
-from launcher.host import HostError, add_pacing_options, bus_arguments, keep_plot_and_trace, pacing_arguments, run_one_job
+from launcher.host import HostError, add_pacing_options, bus_arguments, keep_plot_and_trace, output_directory, pacing_arguments, run_one_job
 
 RIG_DIR = Path(__file__).resolve().parent.parent / "rigs" / "fine_stage"
 PAPER_L_FX = (0.0, 0.033, 0.051)  # CoR-driven, between, CoG-driven (paper 000, section 5)
@@ -25,7 +25,7 @@ JOB_TIMEOUT_S = 600.0
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="canrig run step", description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="results", help="directory for results, plots and logs (default: %(default)s)")
+    parser.add_argument("--out", type=output_directory, default="results", help="directory for results, plots and logs (default: %(default)s)")
     add_pacing_options(parser)
     parser.add_argument("--L-fx", dest="L_fx", type=float, nargs="+", default=list(PAPER_L_FX), help="m (default: %(default)s)")
     parser.add_argument("--decoupling", choices=("config", "thrust_distribution", "precompensator"), default="config")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -88,3 +89,21 @@ def test_an_impossible_period_or_delay_is_refused_naming_its_flag_with_status_2(
     last = done.stderr.strip().splitlines()[-1]
     assert done.returncode == 2, done.stderr
     assert f"error: argument {flag}: must be a " in last and last.endswith(f", got {args[args.index(flag) + 1]}"), last
+
+
+@pytest.mark.parametrize("job", ["step", "identify", "contour", "friction-id", "backlash", "dual-stage", "backlash-sweep"])
+def test_a_results_directory_that_cannot_be_written_is_refused_at_start_with_status_2(tmp_path, job):
+    """Found at start, naming --out: not a traceback once the whole run is over."""
+    read_only = tmp_path / "read_only"
+    read_only.mkdir()
+    read_only.chmod(0o500)
+    if os.access(read_only, os.W_OK):  # root writes anyway: use a path under a file instead
+        blocker = tmp_path / "a_file"
+        blocker.write_text("")
+        target = blocker / "out"
+    else:
+        target = read_only / "out"
+    done = canrig("run", job, "--out", str(target))
+    last = done.stderr.strip().splitlines()[-1]
+    assert done.returncode == 2, done.stderr
+    assert "error: argument --out: cannot write results to" in last and str(target) in last, last
