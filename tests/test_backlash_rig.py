@@ -75,7 +75,7 @@ def test_a_bad_emulator_config_fails_naming_the_file_and_the_key(tmp_path, file,
 @pytest.mark.parametrize("file, edit, named", [
     ("controller_conventional.toml", ("[limits]", "[twist]\nforce_gain = 1.0\nload_share = 1.0\ncommand_nm = 0.002\n\n[limits]"),
      "twist: twist control needs the second slave motor"),
-    ("controller.toml", ("[twist]", "[twisted]"), "twist: missing table"),
+    ("controller.toml", ("[twist]", "[twisted]"), "twisted: unknown key; did you mean 'twist'?"),
     ("controller_conventional.toml", ("[evaluation.wall_torque]", "[evaluation.wal_torque]"), "evaluation.wal_torque: unknown key"),
     ("controller_conventional.toml", ("input_delay_periods = 1", "input_delay_periods = -1"), "observers.input_delay_periods"),
     ("controller_conventional.toml", ("force_gain = 1.0", "force_gain = 1.0\nforce = 2.0"), "bilateral.force: unknown key"),

@@ -1,0 +1,74 @@
+"""The exact length of a classic CAN frame on the wire (canwire/wiretime.py), against can-utils.
+
+The expected lengths were printed by can-utils' own `can_frame_length(..., CFL_EXACT, CAN_MTU)`
+(linux-can/can-utils canframelen.c, built with a four-line main that fills a canfd_frame from
+the arguments); this module agreed with it on these and on 3000 random frames more (ids, payload
+lengths and bytes at random, a third of them extended, bytes often 0x00 or 0xff to force
+stuffing). Every length includes the 3-bit intermission, as can-utils counts it."""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+
+from canwire.busload import frame_bits_worst_case
+from canwire.wiretime import classic_frame_bits, crc15, frame_duration_s, stuff_bits
+
+CAN_UTILS_EXACT = [  # (identifier, data, extended, bits printed by can-utils)
+    (0x000, bytes.fromhex("0000000000000000"), False, 127),  # long runs of dominant bits
+    (0x7FF, bytes.fromhex("ffffffffffffffff"), False, 126),
+    (0x080, bytes.fromhex("0102"), False, 67),
+    (0x000, b"", True, 74),
+    (0x1FFFFFFF, bytes.fromhex("ffffffffffffffff"), True, 149),
+    (0x201, bytes.fromhex("0f00e80300a5"), False, 102),  # a fine-stage command's shape
+    (0x555, bytes.fromhex("55aa55aa55aa55aa"), False, 111),  # alternating bits: no stuffing in the data
+    (0x18FF50E5, bytes.fromhex("0102030405060708"), True, 143),
+    (0x100, bytes.fromhex("1f000000"), False, 87),
+]
+
+
+@pytest.mark.parametrize("arbitration_id, data, extended, expected", CAN_UTILS_EXACT)
+def test_a_frame_takes_the_bits_can_utils_counts_exactly(arbitration_id, data, extended, expected):
+    assert classic_frame_bits(arbitration_id, data, extended) == expected
+
+
+def test_the_crc_is_can_s_crc15():
+    """CRC-15/CAN's catalogue check value: 0x059E over the ASCII bytes "123456789"."""
+    bits = [(byte >> shift) & 1 for byte in b"123456789" for shift in range(7, -1, -1)]
+    assert crc15(bits) == 0x059E
+
+
+def test_stuff_bits_follow_every_five_equal_bits_and_count_towards_the_next_run():
+    assert stuff_bits([0] * 4) == 0
+    assert stuff_bits([0] * 5) == 1
+    assert stuff_bits([0] * 9) == 1  # the stuffed 1 ends the run: four zeros after it
+    assert stuff_bits([0] * 10) == 2
+    assert stuff_bits([0] * 5 + [1] * 4) == 2  # the stuff bit (1) and four ones make five
+    assert stuff_bits([0, 1] * 20) == 0
+
+
+def test_every_frame_lies_between_no_stuffing_and_the_worst_case():
+    """47 + 8n (67 + 8n extended) bits without a stuff bit; the worst-case bound canbusload uses
+    (55 + 10n, 80 + 10n) is never exceeded."""
+    rng = random.Random(7)
+    for _ in range(2000):
+        extended = rng.random() < 0.3
+        data = bytes(rng.choice((0x00, 0xFF, rng.getrandbits(8))) for _ in range(rng.randint(0, 8)))
+        bits = classic_frame_bits(rng.getrandbits(29 if extended else 11), data, extended)
+        assert (67 if extended else 47) + 8 * len(data) <= bits <= frame_bits_worst_case(len(data), extended)
+
+
+def test_a_frame_s_duration_is_its_bits_at_the_bitrate():
+    assert frame_duration_s(127, 1_000_000) == pytest.approx(127e-6)
+    assert frame_duration_s(127, 125_000) == pytest.approx(1.016e-3)
+    with pytest.raises(ValueError):
+        frame_duration_s(127, 0)
+
+
+@pytest.mark.parametrize("arbitration_id, data, extended", [
+    (0x800, b"", False), (1 << 29, b"", True), (0x100, bytes(9), False), (-1, b"", False),
+])
+def test_an_impossible_frame_is_refused(arbitration_id, data, extended):
+    with pytest.raises(ValueError):
+        classic_frame_bits(arbitration_id, data, extended)
