@@ -624,7 +624,11 @@ def cantools_decode(log: Path) -> list[str]:
 
 def test_can_logger_records_cantools_frames_and_cantools_decodes_the_log(tmp_path, channel):
     log = tmp_path / "run.log"
-    logger = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "leanbus", "-c", channel, "-f", str(log)],
+    # The sender sends its 20 rounds as fast as it can; a recorder that must not lose a frame asks
+    # for a big socket buffer (as candump -r does): with the default one (256 frames, as a
+    # SocketCAN socket's) a logger stalled by the hypervisor dropped 16 of them in one full run here.
+    logger = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "leanbus", "-c", channel, "-f", str(log),
+                               "--bus-kwargs", f"receive_buffer={16 << 20}"],
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env())
     try:
         wait_for_members(channel, 1, logger)
