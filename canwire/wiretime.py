@@ -16,7 +16,8 @@ framing (stuff count, fixed stuff bits, CRC-17/21, two bitrates) is not here yet
 
 from __future__ import annotations
 
-MAX_CLASSIC_DLC = 8
+from canwire.busload import MAX_CLASSIC_DLC
+
 CRC15_POLYNOMIAL = 0x4599  # x^15 + x^14 + x^10 + x^8 + x^7 + x^4 + x^3 + 1
 STUFF_RUN = 5  # equal bits after which a stuff bit follows
 TAIL_BITS = 3 + 7 + 3  # CRC delimiter, ACK slot, ACK delimiter; EOF; intermission (never stuffed)

@@ -442,7 +442,10 @@ class Daemon:
         with os.fdopen(read_end) as pipe:
             text = pipe.read()
         if status[0] != 0 or not text:  # no result: the job failed, with the hold's loss if there was one
-            self._job_failed(entry, *((lost.value, reason) if lost else ("job_failed", "its report failed (see the log)")), out)
+            if lost is not None:
+                self._job_failed(entry, lost.value, reason, out)
+            else:
+                self._job_failed(entry, "job_failed", "its report failed (see the log)", out)
             return None, lost
         return json.loads(text), lost
 

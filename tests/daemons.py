@@ -243,14 +243,22 @@ def read_json(path: Path) -> dict | None:
 
 def wait_for_line(path: Path, text: str, timeout_s: float = 60.0, process: subprocess.Popen | None = None) -> None:
     """Poll a log file until `text` appears (for a process that has reached a phase)."""
+    wait_for_any_line(path, (text,), timeout_s, process)
+
+
+def wait_for_any_line(path: Path, texts: tuple[str, ...], timeout_s: float = 60.0,
+                      process: subprocess.Popen | None = None) -> int:
+    """Poll a log file until one of `texts` appears; which one (its index; the first if several)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        if path.exists() and text in path.read_text():
-            return
+        log = path.read_text() if path.exists() else ""
+        for index, text in enumerate(texts):
+            if text in log:
+                return index
         if process is not None and process.poll() is not None:
-            raise AssertionError(f"{text!r} never appeared in {path}: the process exited {process.returncode}")
+            raise AssertionError(f"none of {texts} appeared in {path}: the process exited {process.returncode}")
         time.sleep(0.05)
-    raise AssertionError(f"{text!r} never appeared in {path} within {timeout_s} s")
+    raise AssertionError(f"none of {texts} appeared in {path} within {timeout_s} s")
 
 
 def read_trace(path: Path) -> dict[str, np.ndarray]:
@@ -283,6 +291,11 @@ def realtime_held(run: Run, max_incomplete_fraction: float) -> tuple[bool, str]:
     return incomplete <= max_incomplete_fraction, f"{incomplete:.0%} of cycles incomplete"
 
 
+# What holds the papers' 1 kHz here: both daemons busy-polling (on this VM an idle vCPU halts, and
+# waking it costs a third of a period: README "Timing"). The realtime agreement tests run there
+# and at 250 Hz without, which this machine holds under more load than 1 kHz.
+BUSY_POLL_1KHZ = ("--busy-poll-us", "400")
+REALTIME_RATES = {"1kHz": (0.001, BUSY_POLL_1KHZ), "250Hz": (0.004, ())}  # name -> (period, daemon flags)
 MAX_LATE_COMMAND_FRACTION = 0.01  # cycles whose commands went out after the next SYNC was due
 
 

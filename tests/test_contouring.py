@@ -22,7 +22,7 @@ from controller.rigs.xy_table.metrics import contour_error, contour_metrics
 from controller.rigs.xy_table.reference import ANGLE, circle_centre, circle_reference, RADIUS
 from controller.laws.friction_compensation import FrictionModel, friction_feedforward
 from controller.laws.velocity import BackwardDifference
-from daemons import ROOT, env, one_delay_stands_for, realtime_held, run_pair
+from daemons import REALTIME_RATES, ROOT, env, one_delay_stands_for, realtime_held, run_pair
 
 RIG = ROOT / "rigs" / "xy_table"
 CONFIG = RIG / "controller.toml"
@@ -180,13 +180,11 @@ def test_friction_identification_through_the_bus_recovers_the_emulated_levels(tm
         assert i["gain"] == pytest.approx(gain, rel=0.01), i
 
 
-# The realtime rates, as the fine stage's test: 1 kHz with both daemons busy-polling, 250 Hz without.
-XY_REALTIME_RATES = {"1kHz": (0.001, ("--busy-poll-us", "400")), "250Hz": (0.004, ())}
 XY_REALTIME_ATTEMPTS = 3
 
 
 @pytest.mark.processes
-@pytest.mark.parametrize("rate", XY_REALTIME_RATES)
+@pytest.mark.parametrize("rate", REALTIME_RATES)
 def test_contouring_in_realtime_reaches_the_lockstep_contour_error(tmp_path, rate):
     """The servo-only circle in realtime against lockstep at the SYNC-to-command delay the
     realtime run showed: IAE and maximum of the contour error within 5 %.
@@ -197,7 +195,7 @@ def test_contouring_in_realtime_reaches_the_lockstep_contour_error(tmp_path, rat
     IAE by 0.3 %), so unlike the fine stage's test this does not tell the delays apart; it shows
     that the contouring loop holds its lockstep result when the wall clock paces it. Precondition
     on the machine as there (retried, then a skip with what was measured)."""
-    period, busy_poll = XY_REALTIME_RATES[rate]
+    period, busy_poll = REALTIME_RATES[rate]
     common = ("--period", str(period))
     for _attempt in range(XY_REALTIME_ATTEMPTS):
         realtime = run_pair(tmp_path / "rt", *common, "--pacing", "realtime", *busy_poll, rig="xy_table",

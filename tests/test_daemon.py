@@ -6,7 +6,6 @@ No test asserts a wall-clock duration: they wait for log lines and statuses, gen
 from __future__ import annotations
 
 import signal
-import time
 
 import numpy as np
 import pytest
@@ -19,6 +18,7 @@ from daemons import (
     start_controller,
     start_emulator,
     stop,
+    wait_for_any_line,
     wait_for_line,
     EMULATOR_READY,
     RIGS,
@@ -138,18 +138,6 @@ def test_an_emulator_restart_is_survived_without_restarting_the_controller(tmp_p
     assert pair.controller_returncode == 0
 
 
-def _wait_for_any_line(path, texts: tuple[str, ...], timeout_s: float) -> int:
-    """Which of `texts` the log shows first (polled, generously bounded)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        log = path.read_text() if path.exists() else ""
-        for index, text in enumerate(texts):
-            if text in log:
-                return index
-        time.sleep(0.005)
-    raise AssertionError(f"none of {texts} in {path} within {timeout_s:g} s")
-
-
 def test_a_hold_lost_while_the_report_is_written_leaves_the_job_done_then_reconnects(tmp_path):
     """Realtime (250 Hz): the emulator dies after the step's last cycle, while the job's report is
     computed beside the hold. The job's cycles and results are complete, so the job ends done
@@ -159,7 +147,7 @@ def test_a_hold_lost_while_the_report_is_written_leaves_the_job_done_then_reconn
     with DaemonPair(tmp_path, controller_args=realtime, emulator_args=realtime) as pair:
         pair.host.wait_ready()
         counter = pair.host.send("step", L_fx=0.0, duration=0.4)
-        ending = _wait_for_any_line(tmp_path / "controller.log", ("job completed: 100 closed-loop cycles",
+        ending = wait_for_any_line(tmp_path / "controller.log", ("job completed: 100 closed-loop cycles",
                                                                   "job feedback_lost:"), 60.0)
         if ending != 0:  # the loop was lost inside the job: not this case
             pytest.skip("the machine did not hold 250 Hz realtime through the step")

@@ -14,7 +14,7 @@ import sys
 import numpy as np
 import pytest
 
-from daemons import ROOT, MAX_LATE_COMMAND_FRACTION, LeanChannel, env, start_emulator, stop, wait_for_line, EMULATOR_READY
+from daemons import BUSY_POLL_1KHZ, MAX_LATE_COMMAND_FRACTION, ROOT, LeanChannel, env, start_emulator, stop, wait_for_line, EMULATOR_READY
 
 pytestmark = pytest.mark.processes
 IDENTIFY_TOML = ROOT / "rigs" / "fine_stage" / "identify.toml"
@@ -120,7 +120,7 @@ REALTIME_RATES = {
     "250Hz": {"period_s": 0.004, "config": "identify_250hz.toml", "emulator": "emulator.toml", "flags": (),
               "checked_max_hz": 10.0},
     "1kHz": {"period_s": 0.001, "config": "identify_1khz.toml", "emulator": "emulator_synchronous.toml",
-             "flags": ("--busy-poll-us", "400"), "checked_max_hz": 50.0},
+             "flags": BUSY_POLL_1KHZ, "checked_max_hz": 50.0},
 }
 REALTIME_ATTEMPTS = 2
 REALTIME_PERIODS = 6  # analysed: the configs' (see identify_250hz.toml), named here for the cycle count

@@ -18,6 +18,7 @@ import pytest
 from canwire.codec import BusCodec, load_dbc
 from canwire.crc8 import crc8_sae_j1850
 from daemons import (
+    REALTIME_RATES,
     ROOT,
     DaemonPair,
     LeanChannel,
@@ -38,10 +39,6 @@ from daemons import (
 pytestmark = pytest.mark.processes
 SHORT = ("--duration", "0.4")
 JUNK_SPACING_S = 0.004
-# The realtime rates compared with lockstep: the papers' 1 kHz, with both daemons busy-polling
-# (on this VM an idle vCPU halts, and waking it costs a third of a period: README "Timing"), and
-# 250 Hz without, which this machine holds under more load than 1 kHz.
-REALTIME_RATES = {"1kHz": (0.001, ("--busy-poll-us", "400")), "250Hz": (0.004, ())}
 
 
 def metrics(results: dict, source: str = "true") -> dict:

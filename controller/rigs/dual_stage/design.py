@@ -7,8 +7,8 @@ import warnings
 
 import control as ct
 
-from controller.rigs.dual_stage.config import DualStageControllerConfig
 from canwire.config import ConfigError
+from controller.rigs.dual_stage.config import DualStageControllerConfig
 from controller.rigs.dual_stage.fine_design import FineDesign, closed_loop, discretise, spectral_radius, synthesise
 
 _DESIGNS: dict[tuple, tuple[FineDesign, ct.StateSpace]] = {}
