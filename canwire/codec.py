@@ -342,6 +342,16 @@ class BusCodec:
             self._echoes.sent(layout.message.frame_id, data)
         return can.Message(arbitration_id=layout.message.frame_id, data=data, **layout.frame_kind)
 
+    def restart(self, tx: Iterable[str] = (), rx: Iterable[str] = ()) -> None:
+        """A node restarted (CiA 301 reset): the alive counters of its messages `tx` start at 0
+        again, and those of the messages `rx` of a node that restarted are forgotten, so that
+        its first frame is taken as a first frame, not rejected as a stale counter."""
+        for name in tx:
+            self._tx_counter[name] = 0
+        for name in rx:
+            self._rx_counter.pop(name, None)
+            self._rx_rejects.pop(name, None)
+
     @property
     def bus_fault(self) -> str | None:
         """The first bus fault seen (a second producer), or None."""
@@ -468,8 +478,8 @@ def require_signal(db: cantools.database.can.Database, message: str, signal: str
 def require_e2e(db: cantools.database.can.Database, messages: Iterable[str], counter_signal: str,
                 crc_signal: str) -> None:
     """Fail with one line if one of `messages` lacks the alive counter or the CRC: the codec
-    would take such a message unprotected, so E2E must never be silently off (EMCY, which
-    CANopen sends unprotected and event-driven, is the callers' one exception)."""
+    would take such a message unprotected, so E2E must never be silently off (EMCY and NMT,
+    which CANopen sends unprotected, are the callers' exceptions)."""
     for name in messages:
         names = {s.name for s in message_by_name(db, name).signals}
         missing = [signal for signal in (counter_signal, crc_signal) if signal not in names]
