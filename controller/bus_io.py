@@ -11,11 +11,12 @@ import can
 
 from canwire.bus import SocketDrops, burst, echoes_own_frames
 from canwire.codec import BusCodec, Rx, RxError
+from canwire.nmt import NmtCommand, NmtState
 from controller.config import BusMap
 
 log = logging.getLogger("canrig.controller")
 
-NMT_BOOT_UP = 0  # CANopen: a node's first heartbeat after a reset
+NMT_BOOT_UP = NmtState.BOOT_UP  # CANopen: a node's first heartbeat after a reset
 _COUNTER_ERRORS = (RxError.REPEATED_COUNTER, RxError.STALE_COUNTER, RxError.SKIPPED_COUNTER)
 
 
@@ -103,6 +104,7 @@ class ControllerBus:
         self._heartbeat_roles = {config.db.get_message_by_name(d.heartbeat_message).frame_id: (role, d.heartbeat_message)
                                  for role, d in config.drives.items()}
         self._request_id = None
+        self._host_messages = {config.supervision.request_message} if config.supervision is not None else set()
         if config.supervision is not None:
             request = config.db.get_message_by_name(config.supervision.request_message)
             self._request_id = (request.frame_id, request.is_extended_frame)
@@ -129,6 +131,17 @@ class ControllerBus:
         except can.CanError as exc:  # the batch as a whole
             self.codec.stats.errors["tx_failed"] += len(frames)
             log.warning("send of the commands failed: %s", exc)
+
+    def send_nmt(self, command: NmtCommand, node_id: int) -> None:
+        """A CiA 301 NMT command. A reset restarts the nodes' alive counters, so what this side
+        knew of them is forgotten (after taking what is queued from before): each node's next
+        frame counts as its first. A frame sent in the microseconds between that and the reset
+        may still cost one counter reject."""
+        nmt = self.config.nmt
+        if command in (NmtCommand.RESET_NODE, NmtCommand.RESET_COMMUNICATION):
+            self.drain()
+            self.codec.restart(rx=[m for m in self.config.rx_messages() if m not in self._host_messages])
+        self._send(self.codec.encode(nmt.message, {nmt.command_signal: int(command), nmt.node_signal: node_id}))
 
     def send_message(self, name: str, signals: dict[str, float]) -> None:
         """Any other message this side sends (the daemon's status and heartbeat)."""

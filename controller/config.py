@@ -12,6 +12,7 @@ import cantools
 from canwire.bustiming import BusSpec
 from canwire.codec import message_by_name, require_e2e, require_signal
 from canwire.busfault import FaultLimits
+from canwire.nmt import NmtMap, load_nmt
 from canwire.config import ConfigError, Section, bus_fault_limits, bus_spec, dbc_named_by, synchronous_transmission_type
 from controller.supervision import SupervisionMap, load_supervision
 
@@ -74,6 +75,8 @@ class BusMap:
     evaluation: dict[str, SignalRef]
     scenario: Scenario  # the rig's own dataclass, with at least duration_s
     supervision: SupervisionMap | None = field(default=None, kw_only=True)  # the host's job request and the status (the daemon)
+    nmt: NmtMap | None = field(default=None, kw_only=True)  # CiA 301 NMT command frame (None: none sent)
+    reset_on_connect: bool = field(default=False, kw_only=True)  # NMT reset node to every node before connecting
 
     def rx_messages(self) -> list[str]:
         names = [m for d in self.drives.values() for m in (d.feedback_message, d.emcy_message, d.heartbeat_message)]
@@ -89,13 +92,13 @@ class BusMap:
         names = [self.sync_message] + [d.command_message for d in self.drives.values()]
         if self.supervision:
             names += [self.supervision.status_message, self.supervision.heartbeat_message]
-        return names
+        return names + ([self.nmt.message] if self.nmt else [])
 
 
 # The top-level tables every rig's controller config may have; a rig adds its own (its law's).
 # An identification config extends a controller config with [identification].
 SPINE_KEYS = ("rig", "dbc", "plant", "conventions", "e2e", "bus", "sync", "timing", "drives", "sensors",
-              "evaluation", "supervision", "identification")
+              "evaluation", "supervision", "identification", "nmt")
 
 
 def bus_map_fields(
@@ -126,6 +129,8 @@ def bus_map_fields(
         sensors={role: _signal(top.section("sensors").only(*sensor_roles).section(role)) for role in sensor_roles},
         evaluation=_evaluation(top, sensor_roles if evaluation_roles is None else evaluation_roles),
         supervision=load_supervision(top, db, conventions.get("nmt_state_signal", str)),
+        nmt=load_nmt(top, db, "reset_on_connect"),
+        reset_on_connect="nmt" in top.values and top.section("nmt").get("reset_on_connect", bool, False),
     )
 
 
@@ -191,8 +196,8 @@ def check_bus_map_against_dbc(config: BusMap, top: Section, limits: dict[str, fl
     try:
         for name in config.rx_messages() + config.tx_messages():
             message_by_name(db, name)
-        emcy = {d.emcy_message for d in config.drives.values()}
-        require_e2e(db, [m for m in config.rx_messages() + config.tx_messages() if m not in emcy],
+        unprotected = {d.emcy_message for d in config.drives.values()} | ({config.nmt.message} if config.nmt else set())
+        require_e2e(db, [m for m in config.rx_messages() + config.tx_messages() if m not in unprotected],
                     config.counter_signal, config.crc_signal)
         for d in config.drives.values():
             require_signal(db, d.command_message, d.controlword_signal)

@@ -233,6 +233,7 @@ class Daemon:
         self.hold_law: tuple[Any, Any, float] | None = None  # (law, reference, law time it stopped at)
         self.history: list[dict] = []
         self.reconnects = 0
+        self.rig_reset: dict = {}  # how the rig was brought up at the last connect (_note_reset)
         self.lifetime_frames = FrameStats()
         self._changed = True
         self._next_status = 0.0
@@ -263,6 +264,8 @@ class Daemon:
     def _connect_and_enable(self) -> None:
         self._set_state(State.CONNECTING)
         self.bus.boot_ups.clear()
+        if self.config.reset_on_connect:
+            self.loop.reset_nodes()
         outcome, reason = self.loop.connect(report=self._report_nodes)
         if outcome is Outcome.STOPPED:
             return
@@ -278,6 +281,7 @@ class Daemon:
             self._set_state(State.FAULT, JobError.ENABLE_FAILED)
             return
         self.hold_law = None  # hold where the rig is now
+        self._note_reset()
         self.bus.boot_ups.clear()  # the boot-ups of the nodes just connected
         if self.history and self.history[-1]["state"] == State.DONE.value:
             self._set_state(State.DONE, JobError.NONE)
@@ -287,6 +291,15 @@ class Daemon:
         if not self._ready_told:
             self.stop.notifier.ready(f"controlling {self.config.path.parent.name}, {self.pacing.value}: ready for jobs")
             self._ready_told = True
+
+    def _note_reset(self) -> None:
+        """What the jobs from this connect on start from: the rig as reset (every drive announced
+        its boot-up after the NMT reset) or as it was found; logged, and in each job's results."""
+        silent = sorted(set(self.config.drives) - self.bus.boot_ups) if self.config.reset_on_connect else []
+        if silent:
+            log.warning("no boot-up from %s after the NMT reset node: not reset, as it was found", ", ".join(silent))
+        self.rig_reset = {"nmt_reset_at_connect": self.config.reset_on_connect, "drives_without_boot_up": silent,
+                          "jobs_since": 0}
 
     def _report_nodes(self, answering: list[str], missing: list[str]) -> None:
         log.info("waiting for nodes: answering %s; missing %s", ", ".join(answering) or "none", ", ".join(missing))
@@ -389,7 +402,9 @@ class Daemon:
         out.mkdir(parents=True)
         log.info("job %d: %s %s", counter, job.name, _describe(pending.parameters))
         self._merge_frames()  # the job's results count the job's own frames
-        entry = {"request_counter": counter, "job": job.name, "parameters": pending.parameters, "folder": str(out)}
+        entry = {"request_counter": counter, "job": job.name, "parameters": pending.parameters, "folder": str(out),
+                 "rig_reset": dict(self.rig_reset)}
+        self.rig_reset["jobs_since"] = self.rig_reset.get("jobs_since", 0) + 1
         try:
             outcome = job.run(_Context(self, out, pending.prepared), pending.parameters)
         except JobFailed as exc:

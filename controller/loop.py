@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
+from canwire.nmt import ALL_NODES, NmtCommand
 from canwire.pacing import Pacing
 from controller.bus_io import ControllerBus, CycleFeedback
 from controller.config import BusMap
@@ -153,6 +154,8 @@ class ControlLoop:
 
     def run(self) -> RunResult:
         self._t0 = self.clock()
+        if self.config.reset_on_connect:
+            self.reset_nodes()
         outcome, reason = self.connect()
         if outcome is None:
             outcome, reason = self.enable()
@@ -209,6 +212,15 @@ class ControlLoop:
             self._disable(self.config.timing.stale_feedback_cycles, wait_s=self.period, blind=True)
         elif outcome is not Outcome.NO_ANSWER:
             self._disable(self.config.timing.enable_timeout_cycles, give_up_when_silent=give_up_when_silent)
+
+    def reset_nodes(self) -> None:
+        """NMT reset node to every node, then NMT start: the rig as at power-on (an emulator's
+        plant in its initial state, not where a last run left it). The connect that follows
+        finds the nodes booted: a node handles frames in their order, so the reset comes before
+        its first SYNC; which nodes announced their boot-up is `bus.boot_ups`."""
+        self.bus.boot_ups.clear()
+        self.bus.send_nmt(NmtCommand.RESET_NODE, ALL_NODES)
+        self.bus.send_nmt(NmtCommand.START, ALL_NODES)  # nodes that do not start on their own
 
     def connect(self, report: Callable[[list[str], list[str]], None] | None = None) -> tuple[Outcome | None, str]:
         """SYNC until every node answers. `report(answering, missing)` is called about once a

@@ -21,7 +21,17 @@ def common_results(config: BusMap, pacing: Pacing, run: RunResult, bus: Controll
         "frames": bus.codec.stats.as_dict(),
         **emcy_report(run.emergencies),
         "bus_load": _bus_load(config, run, bus),
+        "initial_state": _initial_state(run.trace),
     }
+
+
+def _initial_state(trace: Trace) -> dict | None:
+    """What the first cycle measured and what the plant truly was (the evaluation frames):
+    where the run started from (a daemon's job starts where the last one left the rig)."""
+    if not trace.t:
+        return None
+    return {"measured": {role: values[0] for role, values in trace.measured.items()},
+            "true": {role: values[0] for role, values in trace.true.items()}}
 
 
 EMCY_NO_ERROR = 0x0000  # CiA 301: the EMCY a node sends when its error is reset ("no error")

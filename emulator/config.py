@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -11,6 +12,7 @@ import cantools
 from canwire.bustiming import BusSpec
 from canwire.codec import bitrate_switches, message_by_name, require_e2e, require_signal
 from canwire.busfault import FaultLimits
+from canwire.nmt import NmtMap, load_nmt, node_ids
 from canwire.config import (ConfigError, Section, bus_fault_limits, bus_spec, dbc_named_by, load_toml,
                             synchronous_transmission_type)
 from emulator.bus_model import Budget, CycleFrame, cycle_budget
@@ -85,9 +87,14 @@ class EmulatorConfig:
     drives: tuple[DriveConfig, ...]
     sensors: tuple[SensorConfig, ...]
     truth: tuple[TruthConfig, ...]
+    # CiA 301 NMT: the command message (None: the nodes take no NMT command), and each node's
+    # ID by its heartbeat message (a node is its heartbeat: a drive, and the sensors on it)
+    nmt: NmtMap | None = None
+    node_ids: dict[str, int] = field(default_factory=dict)
 
     def rx_messages(self) -> list[str]:
-        return [self.sync_message] + [d.command_message for d in self.drives]
+        nmt = [self.nmt.message] if self.nmt else []
+        return [self.sync_message] + [d.command_message for d in self.drives] + nmt
 
     def heartbeat_messages(self) -> list[str]:
         """One per node: a sensor on a drive's node (its encoder) shares the drive's heartbeat."""
@@ -121,7 +128,7 @@ def _cycle_frame(message, every_n_syncs: int, sender: str, pdo: bool) -> CycleFr
                       message.is_fd and bitrate_switches(message), every_n_syncs, sender, pdo)
 
 
-SPINE_KEYS = ("rig", "dbc", "conventions", "e2e", "timing", "bus", "sync", "drives", "sensors", "truth")
+SPINE_KEYS = ("rig", "dbc", "conventions", "e2e", "timing", "bus", "sync", "drives", "sensors", "truth", "nmt")
 
 
 def load_emulator_config(path: str | Path, period_s: float | None = None) -> EmulatorConfig:
@@ -161,7 +168,10 @@ def load_emulator_config(path: str | Path, period_s: float | None = None) -> Emu
         drives=tuple(_drive(name, s, kind) for name, s in top.named_sections("drives").items()),
         sensors=tuple(_sensor(name, s, kind) for name, s in top.named_sections("sensors").items()),
         truth=tuple(_truth(name, s, kind) for name, s in top.named_sections("truth", required=False).items()),
+        nmt=load_nmt(top, db, "node_ids"),
     )
+    if config.nmt is not None:
+        config = dataclasses.replace(config, node_ids=node_ids(top, db, config.heartbeat_messages()))
     _check_against_dbc(config, top)
     _check_plant_inputs(config, top)
     _check_bus_budget(config, top)
@@ -228,8 +238,8 @@ def _check_against_dbc(config: EmulatorConfig, top: Section) -> None:
     try:
         for name in config.rx_messages() + config.tx_messages():
             message_by_name(db, name)
-        emcy = {d.emcy_message for d in config.drives}
-        require_e2e(db, [m for m in config.rx_messages() + config.tx_messages() if m not in emcy],
+        unprotected = {d.emcy_message for d in config.drives} | ({config.nmt.message} if config.nmt else set())
+        require_e2e(db, [m for m in config.rx_messages() + config.tx_messages() if m not in unprotected],
                     config.counter_signal, config.crc_signal)
         for d in config.drives:
             require_signal(db, d.command_message, d.controlword_signal)

@@ -35,7 +35,8 @@ class PlantSample:
 class TickedRig:
     def __init__(self, config: EmulatorConfig):
         self.tick_s = config.period_s / config.substeps
-        self.drives = {d.name: Drive(d.limit, d.watchdog_cycles, config.period_s) for d in config.drives}
+        self._drive_configs = {d.name: (d.limit, d.watchdog_cycles, config.period_s) for d in config.drives}
+        self.drives = {name: Drive(*args) for name, args in self._drive_configs.items()}
         self._input_of = {d.name: d.plant_input for d in config.drives}
         self._watchdog_ticks = config.substeps  # drives check their watchdog once per period
         self.tick = 0
@@ -89,6 +90,14 @@ class TickedRig:
         self._apply_due_commands()
         emergencies, self._emergencies = self._emergencies, []
         return emergencies
+
+    def reboot_drive(self, name: str) -> None:
+        """A drive node's reset (CiA 301 reset node): its CiA 402 state machine starts again from
+        power-up with no command pending, faults cleared; the plant it drives is untouched."""
+        self.drives[name] = drive = Drive(*self._drive_configs[name])
+        self._pending = [entry for entry in self._pending if entry[2] != name]
+        heapq.heapify(self._pending)
+        self._emergencies.extend((name, e) for e in drive.update(self.t))
 
     def sample(self) -> PlantSample:
         return PlantSample(t=self.t, values=self._values())

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import Counter
 from typing import Callable
 
 import can
@@ -32,19 +33,19 @@ import can
 from canwire.bus import SocketDrops, burst, echoes_own_frames
 from canwire.bustiming import arbitration_key
 from canwire.codec import BusCodec, Rx, RxError
+from canwire.nmt import ALL_NODES, NmtCommand, NmtState
 from canwire.gc_quiet import quiet_gc
 from canwire.stats import distribution
 from canwire.pacing import Pacing
 from emulator.bus_model import LockstepBus, RealtimeBus
 from emulator.config import DriveConfig, EmulatorConfig
 from emulator.drives.cia402 import EMCY_ID_COLLISION, Emergency
+from emulator.nmt_nodes import NodeStates
 from emulator.rig import PlantSample
 from emulator.rigs import RIGS
 
 log = logging.getLogger("canrig.emulator")
 
-NMT_BOOT_UP = 0
-NMT_OPERATIONAL = 5
 # Realtime: integrate ahead to this fraction of a period after a SYNC, and only when that SYNC
 # came about one period after the previous one (a late SYNC may be followed by an early one).
 REALTIME_AHEAD_FRACTION = 0.7
@@ -73,7 +74,6 @@ class EmulatorService:
         self.bus = bus
         self.pacing = pacing
         self.clock = clock
-        self.rig = RIGS[config.rig].rig_class(config)
         self.codec = BusCodec(config.db, config.rx_messages(), config.tx_messages(), config.counter_signal,
                               config.crc_signal, config.fault_limits, echoes_own_frames(bus))
         # Lockstep: each command applies a fixed delay after its SYNC (the command_delay_s given,
@@ -82,23 +82,13 @@ class EmulatorService:
         # bus has carried it.
         guaranteed = command_delay_s is None and config.bus_budget().guarantees_next_sync
         self.fixed_command_delay_s = config.period_s if guaranteed else command_delay_s
-        self.modelled_bus = (LockstepBus(config.bus, config.period_s, config.controller_compute_s, deferred=guaranteed)
-                             if pacing is Pacing.LOCKSTEP else None)
-        self.observed_bus = RealtimeBus(config.bus, config.period_s) if pacing is Pacing.REALTIME else None
+        self._model_deferred = guaranteed
         self._drive_of_command = {d.command_message: d for d in config.drives}
         # Drives commanded at every SYNC: once all of these are in, no command of this cycle is due
         # (a controller sends a cycle's commands as one burst, those of its slower drives among them).
         self._every_sync_drives = {d.name for d in config.drives if d.rpdo_transmission_type == 1}
         self._counts_layouts = {(n.message, n.signal): self._counts_layout(n.message, n.signal)
                                 for n in (*config.sensors, *config.truth)}
-        self._t0 = clock()
-        self._last_sync_t: float | None = None
-        self._last_sync_wall: float | None = None
-        self._next_heartbeat_t = config.heartbeat_period_s  # the boot-up message is the first (CiA 301)
-        self._next_modelled_heartbeat_t = 0.0  # lockstep: the model's heartbeats, the boot-up first
-        self._model_codec = (BusCodec(config.db, [], config.heartbeat_messages(), config.counter_signal, config.crc_signal)
-                             if self.modelled_bus is not None else None)
-        self.sync_count = 0
         self.command_delays_s: list[float] = []  # realtime: SYNC -> command arrival
         self.integrate_ahead = integrate_ahead  # off only to show that it changes no result
         self.busy_poll_s = busy_poll_s  # poll, not block, this long where a frame is due (costs CPU)
@@ -106,20 +96,48 @@ class EmulatorService:
         self.wire_timing = wire_timing and pacing is Pacing.REALTIME
         self._last_frame_at = -float("inf")
         self.synchronous_commands = pacing is Pacing.REALTIME and config.realtime_commands == "at_next_sync"
-        self._held_commands: dict[str, tuple[str, int, float]] = {}  # drive -> its latest command
-        self._commanded_since_sync: set[str] = set()
-        self._integrate_ahead_ok = False  # realtime: the last SYNC came on time
         self.timing = LinkTiming()
         self._loop_at: float | None = None  # clock when the loop last came back from its receive
         self.bus_faults: list[str] = []  # the first BUS_FAULTS_KEPT bus faults (a second producer), in order
         self.bus_fault_count = 0
         self._socket_drops = SocketDrops(bus)
         self._loop_gap_s = 0.0  # realtime: the loop's absence just before this pass (_note_loop_gap)
+        self._started_at = clock()
+        self.power_ups: list[dict] = []  # the machine's start and each NMT reset of every node, with its plant state
+        self.nmt_commands: Counter = Counter()  # NMT commands taken, by name
+        self.commands_not_operational = 0  # RPDOs to a node that was not operational: not taken
+        self._power_up("start")
+
+    def _power_up(self, cause: str) -> None:
+        """The emulated machine as at power-on: the plant in its initial state, every drive
+        booting, every node's alive counters from 0, rig time from 0 (and the lockstep bus model
+        anew). At start, and at an NMT reset node to every node: a controller's way to bring the
+        rig to a known state, so that a run does not start from where the last one left it."""
+        config, pacing = self.config, self.pacing
+        self.rig = RIGS[config.rig].rig_class(config)
+        self.nodes = NodeStates(config)
+        self.codec.restart(tx=config.tx_messages(), rx=config.rx_messages())
+        self.modelled_bus = (LockstepBus(config.bus, config.period_s, config.controller_compute_s, deferred=self._model_deferred)
+                             if pacing is Pacing.LOCKSTEP else None)
+        self.observed_bus = RealtimeBus(config.bus, config.period_s) if pacing is Pacing.REALTIME else None
+        self._model_codec = (BusCodec(config.db, [], config.heartbeat_messages(), config.counter_signal, config.crc_signal)
+                             if self.modelled_bus is not None else None)
+        self._t0 = self.clock()
+        self._last_sync_t: float | None = None
+        self._last_sync_wall: float | None = None
+        self._next_heartbeat_t = config.heartbeat_period_s  # the boot-up message is the first (CiA 301)
+        self._next_modelled_heartbeat_t = 0.0  # lockstep: the model's heartbeats, the boot-up first
+        self.sync_count = 0
+        self._held_commands: dict[str, tuple[str, int, float]] = {}  # drive -> its latest command
+        self._commanded_since_sync: set[str] = set()
+        self._integrate_ahead_ok = False  # realtime: the last SYNC came on time
+        self.power_ups.append({"cause": cause, "at_s": self._t0 - self._started_at,
+                               "plant_state": self.rig.sample().values})
 
     # ---- the loop ------------------------------------------------------------------
 
     def run(self, should_stop: Callable[[], bool]) -> None:
-        self._send_heartbeats(NMT_BOOT_UP, 0.0)
+        self._send_heartbeats(0.0, self.nodes.all, boot_up=True)
         self._heartbeat_if_due()  # lockstep: the model's boot-up, before any SYNC
         with quiet_gc() as quiet:  # no collector pause inside a cycle; young objects in idle time
             while not should_stop():
@@ -151,6 +169,8 @@ class EmulatorService:
             return
         if decoded.name == self.config.sync_message:
             self._on_sync(frame)
+        elif self.config.nmt is not None and decoded.name == self.config.nmt.message:
+            self._on_nmt(decoded)
         else:
             self._on_command(decoded, frame)
 
@@ -165,6 +185,45 @@ class EmulatorService:
         for drive in self.rig.drives.values():
             drive.fault(EMCY_ID_COLLISION)
         self.codec.monitor.clear()
+
+    # ---- NMT ------------------------------------------------------------------------
+
+    def _on_nmt(self, rx: Rx) -> None:
+        """A CiA 301 NMT command: start, stop or pre-operational set the addressed nodes' state;
+        a reset node to every node is the machine's power cycle (_power_up); a reset of some
+        nodes restarts those nodes (their drives' state machines too: reset node) and their
+        alive counters, the plant untouched. Each reset node sends its boot-up."""
+        nmt = self.config.nmt
+        try:
+            command = NmtCommand(int(rx.signals[nmt.command_signal]))
+        except ValueError:  # a valid frame, no command CiA 301 defines: taken, nothing done
+            self.nmt_commands["unknown"] += 1
+            return
+        node_id = int(rx.signals[nmt.node_signal])
+        nodes = self.nodes.addressed(node_id)
+        if not nodes:
+            return  # a command for a node this emulator does not play
+        self.nmt_commands[command.name.lower()] += 1
+        log.info("NMT %s to %s", command.name.lower(), "every node" if node_id == ALL_NODES else f"node {node_id}")
+        if command is NmtCommand.RESET_NODE and node_id == ALL_NODES:
+            self._power_up(f"nmt {command.name.lower()}")
+        elif command in (NmtCommand.RESET_NODE, NmtCommand.RESET_COMMUNICATION):
+            self._restart_nodes(nodes, reboot_drives=command is NmtCommand.RESET_NODE)
+        else:
+            self.nodes.enter(nodes, {NmtCommand.START: NmtState.OPERATIONAL, NmtCommand.STOP: NmtState.STOPPED,
+                                     NmtCommand.ENTER_PRE_OPERATIONAL: NmtState.PRE_OPERATIONAL}[command])
+            return
+        self._send_heartbeats(self._last_sync_t or 0.0, nodes, boot_up=True)
+
+    def _restart_nodes(self, nodes: list[str], reboot_drives: bool) -> None:
+        messages = set(self.nodes.messages_of(nodes))
+        self.codec.restart(tx=[m for m in self.config.tx_messages() if m in messages],
+                           rx=[m for m in self.config.rx_messages() if m in messages])
+        if reboot_drives:
+            for drive in self.nodes.drives_of(nodes):
+                self.rig.reboot_drive(drive)
+                self._held_commands.pop(drive, None)
+        self.nodes.boot_up(nodes)
 
     # ---- SYNC and commands ---------------------------------------------------------
 
@@ -197,6 +256,9 @@ class EmulatorService:
 
     def _on_command(self, rx: Rx, frame: can.Message) -> None:
         drive = self._drive_of_command[rx.name]
+        if not self.nodes.exchanges_pdos(drive.heartbeat_message):
+            self.commands_not_operational += 1  # CiA 301: a node takes PDOs only when operational
+            return
         command = (drive.name, int(rx.signals[drive.controlword_signal]), rx.signals[drive.setpoint_signal])
         self._commanded_since_sync.add(drive.name)
         if self.modelled_bus is not None:
@@ -239,13 +301,16 @@ class EmulatorService:
     def _advance(self, t: float) -> None:
         for drive_name, emergency in self.rig.advance_to(t):
             drive = next(d for d in self.config.drives if d.name == drive_name)
+            if not self.nodes.may_send_emcy(drive.heartbeat_message):
+                continue
             log.warning("%s: EMCY 0x%04x (%s)%s", drive_name, emergency.error_code, self.rig.drives[drive_name].state.name,
                         f"; this emulator's loop was away {self._loop_gap_s * 1e3:.1f} ms before"
                         if self.pacing is Pacing.REALTIME else "")
             self._send_emcy(drive.emcy_message, emergency)
             # The status PDO is also event-driven (CiA 301 transmission type 254/255), so a fault
             # shows on the bus even when no SYNC comes any more (a dead SYNC producer).
-            self._transmit(self._drive_feedback_frame(drive))
+            if self.nodes.exchanges_pdos(drive.heartbeat_message):
+                self._transmit(self._drive_feedback_frame(drive))
 
     # ---- frames out ----------------------------------------------------------------
 
@@ -255,10 +320,12 @@ class EmulatorService:
         bus one datagram, so the controller wakes once per SYNC, not twice (a wake-up is the
         dearest item of a cycle on a VM), for the price of encoding the truth first."""
         values = sample.values
+        sends = self.nodes.exchanges_pdos
         # (message, frame): what the machine's bus carries, the answers the law waits for
-        answers = [(s.message, self._counts_frame(s.message, s.signal, values[s.quantity])) for s in self.config.sensors]
+        answers = [(s.message, self._counts_frame(s.message, s.signal, values[s.quantity])) for s in self.config.sensors
+                   if sends(s.heartbeat_message)]
         answers += [(d.feedback_message, self._drive_feedback_frame(d)) for d in self.config.drives
-                    if self.sync_count % d.tpdo_transmission_type == 0]  # a TPDO every n-th SYNC
+                    if self.sync_count % d.tpdo_transmission_type == 0 and sends(d.heartbeat_message)]  # a TPDO every n-th SYNC
         truth = [self._counts_frame(t.message, t.signal, values[t.quantity]) for t in self.config.truth]
         first = self.clock()
         if self.wire_timing:
@@ -344,7 +411,7 @@ class EmulatorService:
         if t >= self._next_heartbeat_t:
             due = self._next_heartbeat_t
             self._next_heartbeat_t = max(due + self.config.heartbeat_period_s, t)
-            self._send_heartbeats(NMT_OPERATIONAL, due)
+            self._send_heartbeats(due, self.nodes.all)
             self._note_socket_drops()
         if self.modelled_bus is not None:
             self._model_heartbeats_if_due()
@@ -369,15 +436,16 @@ class EmulatorService:
         """A run whose results cannot be trusted: a bus fault, or frames lost in lockstep."""
         return self.bus_fault_count > 0 or (self.pacing is Pacing.LOCKSTEP and self.codec.stats.socket_drops > 0)
 
-    def _send_heartbeats(self, nmt_state: int, t_due: float) -> None:
-        """Every node's heartbeat as one burst (on the lean bus one datagram, not one per node:
-        a receiver busy elsewhere, a controller writing a report, has its queue filled slower)."""
+    def _send_heartbeats(self, t_due: float, names: list[str], boot_up: bool = False) -> None:
+        """The nodes' heartbeats, each with its NMT state (or the boot-up message), as one burst
+        (on the lean bus one datagram, not one per node: a receiver busy elsewhere, a controller
+        writing a report, has its queue filled slower)."""
         lockstep = self.modelled_bus is not None
-        names = self.config.heartbeat_messages()
         try:
             with burst(self.bus):
                 for name in names:
-                    self._send(name, {self.config.nmt_state_signal: nmt_state}, t_due, modelled=not lockstep)
+                    state = NmtState.BOOT_UP if boot_up else self.nodes.state[name]
+                    self._send(name, {self.config.nmt_state_signal: int(state)}, t_due, modelled=not lockstep)
         except can.CanError as exc:  # the batch as a whole: count its frames, keep running
             self.codec.stats.errors["tx_failed"] += len(names)
             log.warning("send of the heartbeats failed: %s", exc)
@@ -388,9 +456,9 @@ class EmulatorService:
         bits, do not depend on the wall clock's heartbeats: the model's report stays deterministic."""
         while self.rig.t >= self._next_modelled_heartbeat_t:
             due = self._next_modelled_heartbeat_t
-            state = NMT_BOOT_UP if due == 0.0 else NMT_OPERATIONAL
             for name in self.config.heartbeat_messages():
-                frame = self._model_codec.encode(name, {self.config.nmt_state_signal: state})
+                state = NmtState.BOOT_UP if due == 0.0 else self.nodes.state[name]
+                frame = self._model_codec.encode(name, {self.config.nmt_state_signal: int(state)})
                 self.modelled_bus.on_emulator_frame(name, frame, due)
             self._next_modelled_heartbeat_t = due + self.config.heartbeat_period_s
 
@@ -446,6 +514,10 @@ class EmulatorService:
             "drive_states": {n: d.state.name for n, d in self.rig.drives.items()},
             "bus_faults": self.bus_faults,
             "bus_fault_count": self.bus_fault_count,
+            "nmt": {"node_states": self.nodes.report(), "commands": dict(self.nmt_commands),
+                    "commands_not_operational": self.commands_not_operational},
+            # counts and rig time above are since the last power-up; the machine's start is the first
+            "power_ups": self.power_ups,
             "links": self.timing.report(),
         }
         model = self.modelled_bus or self.observed_bus

@@ -161,6 +161,14 @@ class DaemonPair:
         self.emulator = start_emulator(self.bus, self.tmp, self.rig, *(extra or self.emulator_args))
         wait_for_line(self.tmp / "emulator.log", EMULATOR_READY, 120.0, self.emulator)
 
+    def restart_controller(self, config: Path | None = None) -> int:
+        """Stop the controller (SIGTERM) and start another on the same bus (`config`, or the
+        pair's): its exit status. The host's job counter goes on, so the jobs' folders differ."""
+        returncode = stop(self.controller)
+        (self.tmp / "controller.log").rename(self.tmp / f"controller.{self.controller.pid}.log")
+        self.controller = start_controller(self.bus, self.tmp, config or self.config, *self.controller_args)
+        return returncode
+
     def job(self, job: str, timeout_s: float = 300.0, **parameters) -> tuple[Status, dict]:
         """Request a job, wait for its end; its status and results.json."""
         status = self.host.run(job, timeout_s, **parameters)

@@ -80,6 +80,7 @@ _EMCY = {"ErrorCode": (0, 16, False, 1), "ErrorRegister": (16, 8, False, 1), "Ma
 _HB = {"NmtState": (0, 8, False, 1), COUNTER: (8, 8, False, 1), CRC: (16, 8, False, 1)}
 
 LAYOUT = {
+    "NMT": (0x000, 2, {"NmtCommand": (0, 8, False, 1), "NmtNodeId": (8, 8, False, 1)}, None, None),
     "SYNC": (0x080, 2, {COUNTER: (0, 8, False, 1), CRC: (8, 8, False, 1)}, 0, 1),
     "VCM1_Command": (0x201, 6, _CMD("ForceSetpoint", 0.001), 4, 5),
     "VCM2_Command": (0x202, 6, _CMD("ForceSetpoint", 0.001), 4, 5),
@@ -109,6 +110,7 @@ MULTIPLEXED = {"CTRL_JobRequest"}  # by job code: its own table below
 # (message, signals in SI units, expected bytes of the first frame (counter 0) with the CRC byte
 # still zero; the CRC is filled in by definition in the test). Worked out by hand, LSB first.
 ROUND_TRIP = [
+    ("NMT", {"NmtCommand": 0x81, "NmtNodeId": 0}, "8100"),  # CiA 301: reset node, every node
     ("SYNC", {}, "0000"),
     ("VCM1_Command", {"Controlword": 0x000F, "ForceSetpoint": 12.345}, "0f0039300000"),  # 12345
     ("VCM2_Command", {"Controlword": 0x0006, "ForceSetpoint": -7.5}, "0600b4e20000"),  # -7500

@@ -418,7 +418,9 @@ def test_command_watchdog_fault_stops_the_run_naming_every_drive(
 
 
 def test_enable_sequence_resets_a_drive_that_starts_in_fault(make_rig, controller_config, role_to_drive) -> None:
-    short = dataclasses.replace(controller_config, scenario=dataclasses.replace(controller_config.scenario, duration_s=0.05))
+    # Without the NMT reset at connect, which would power the drive up anew, its fault cleared.
+    short = dataclasses.replace(controller_config, scenario=dataclasses.replace(controller_config.scenario, duration_s=0.05),
+                                reset_on_connect=False)
     some_fault = Emergency(error_code=0x5000, error_register=0x01)
     rig = make_rig(controller_config=short)
     # Before the first SYNC (the thread only waits for frames): the drive's first update
@@ -449,8 +451,9 @@ def test_enable_sequence_resets_a_drive_that_starts_in_fault(make_rig, controlle
     [("connect", "stop requested while connecting"), ("enable", "stop requested while enabling"),
      ("scenario", "stop requested during the scenario")],
 )
-def test_stop_request_gives_stopped_and_disabled_drives(make_rig, role_to_drive, phase, reason) -> None:
-    rig = make_rig()
+def test_stop_request_gives_stopped_and_disabled_drives(make_rig, controller_config, role_to_drive, phase, reason) -> None:
+    # The phases are told apart by counting should_stop's calls: without the NMT reset's own.
+    rig = make_rig(controller_config=dataclasses.replace(controller_config, reset_on_connect=False))
     calls = []
 
     def should_stop() -> bool:

@@ -233,4 +233,41 @@ def test_a_dbc_edit_on_one_side_only_keeps_the_controller_connecting(tmp_path):
     finally:
         stop(emulator)
     emulator_frames = read_json(tmp_path / "emulator.json")["frames"]
-    assert emulator_frames["errors"]["unknown_id"] > 0 and emulator_frames["rx_total"] == 0
+    # Only the NMT frame, whose identifier and layout CiA 301 fixes, is the same on both DBCs.
+    assert emulator_frames["errors"]["unknown_id"] > 0 and set(emulator_frames["rx"]) == {"NMT"}
+
+
+def test_a_second_controller_resets_the_used_emulator_and_repeats_the_first_run(tmp_path):
+    """NMT reset node to every node at connect (issue 15): a controller started against an
+    emulator that already ran starts from the plant's initial state and, in lockstep, repeats the
+    first controller's move bit for bit. One with `reset_on_connect = false` starts where the
+    last one left the rig."""
+    as_found = tmp_path / "controller_as_found.toml"
+    as_found.write_text(f'extends = "{RIGS / "fine_stage" / "controller.toml"}"\n\n[nmt]\nreset_on_connect = false\n')
+    runs = []  # (results, trace) of each controller's move: a new controller's job counter starts anew
+    with DaemonPair(tmp_path) as pair:
+        for config in (None, None, as_found):
+            if runs:
+                assert pair.restart_controller(config) == 0
+            pair.host.wait_ready()
+            status, results = pair.job("move", target=10e-6, duration=0.4)
+            assert status.error == "none"
+            runs.append((results, read_trace(pair.folder(status.job_counter, "move") / "trace.csv")))
+    (first, first_trace), (second, second_trace), (third, third_trace) = runs
+    assert first["rig_reset"] == second["rig_reset"] == {"nmt_reset_at_connect": True, "drives_without_boot_up": [],
+                                                          "jobs_since": 0}
+    assert third["rig_reset"]["nmt_reset_at_connect"] is False
+    assert first["initial_state"] == second["initial_state"]
+    for column in first_trace:
+        assert np.array_equal(first_trace[column], second_trace[column], equal_nan=True), column
+    # The third starts where the second controller's shutdown left the stage (its flexures pull
+    # it back towards 0 meanwhile, but not to the power-up state), and so runs another move.
+    assert third["initial_state"] != first["initial_state"]
+    assert not np.array_equal(first_trace["true_x_m"], third_trace["true_x_m"])
+    emulator = read_json(tmp_path / "emulator.json")
+    # the emulator's start, then one power cycle per resetting controller, each from the same state
+    assert [p["cause"] for p in emulator["power_ups"]] == ["start", "nmt reset_node", "nmt reset_node"]
+    assert all(p["plant_state"] == emulator["power_ups"][0]["plant_state"] for p in emulator["power_ups"])
+    # A reset makes the emulator forget the last controller's counters: only the third, which
+    # does not reset, costs a skipped counter on its first SYNC and on each drive's first command.
+    assert emulator["frames"]["errors"] == {"skipped_counter": 4}

@@ -26,6 +26,7 @@ from canwire.crc8 import crc8_sae_j1850
 from emulator.config import EmulatorConfig, load_emulator_config
 from emulator.drives.cia402 import DriveState, statusword
 from emulator.service import EmulatorService, Pacing
+from canwire.nmt import NmtCommand
 
 ROOT = Path(__file__).resolve().parent.parent
 EMULATOR_TOML = ROOT / "rigs" / "fine_stage" / "emulator.toml"
@@ -584,3 +585,93 @@ def test_lockstep_same_frames_give_bit_identical_feedback(config, make_node) -> 
         [(d.name, *EMCY_RPDO_TIMEOUT) for d in config.drives] + [(d.name, *EMCY_ERROR_RESET) for d in config.drives]
     )
     assert np.array_equal(first.service.rig.state, second.service.rig.state)
+
+
+# ---- CiA 301 NMT -----------------------------------------------------------------------------
+
+
+def _nmt(node: Node, command: NmtCommand | int, node_id: int) -> list[can.Message]:
+    """Hand the service an NMT command; the frames it sent in reply (its boot-ups), undecoded."""
+    nmt = node.config.nmt
+    node.hand(node.codec.encode(nmt.message, {nmt.command_signal: int(command), nmt.node_signal: node_id}))
+    frames = []
+    while (frame := node.listener.recv(timeout=0)) is not None:
+        frames.append(frame)
+    return frames
+
+
+def _nmt_states(node: Node, frames: list[can.Message]) -> dict[str, int]:
+    """The NMT state each heartbeat among `frames` reports, by message."""
+    out = {}
+    for frame in frames:
+        message = node.config.db.get_message_by_frame_id(frame.arbitration_id)
+        out[message.name] = int(message.decode(bytes(frame.data), decode_choices=False)[node.config.nmt_state_signal])
+    return out
+
+
+def _push(node: Node, cycles: int) -> None:
+    for _ in range(cycles):
+        node.command_all(0x0F, {"vcm_x1": 5.0, "vcm_x2": 5.0, "theta_y": 0.1})
+        node.sync()
+
+
+def test_nmt_stop_silences_a_node_and_start_brings_it_back(config, make_node) -> None:
+    node = make_node()
+    enable_all(node)
+    vcm1 = node.drive("vcm_x1")
+    _nmt(node, NmtCommand.STOP, config.node_ids[vcm1.heartbeat_message])
+    node.command_all(0x0F)
+    stopped = node.sync()
+    assert vcm1.feedback_message not in stopped.signals  # no PDO from a stopped node
+    assert {d.feedback_message for d in config.drives if d is not vcm1} <= set(stopped.signals)
+    report = node.service.report()["nmt"]
+    assert report["commands_not_operational"] == 1 and report["node_states"][vcm1.heartbeat_message] == "STOPPED"
+    _nmt(node, NmtCommand.START, config.node_ids[vcm1.heartbeat_message])
+    node.command_all(0x0F)
+    assert vcm1.feedback_message in node.sync().signals
+
+
+def test_nmt_reset_of_one_drive_reboots_it_and_leaves_the_plant_moving(config, make_node) -> None:
+    node = make_node()
+    enable_all(node)
+    _push(node, 20)
+    vcm1 = node.drive("vcm_x1")
+    x_before, t_before = node.service.rig.sample().values["x_m"], node.service.rig.t
+    replies = _nmt(node, NmtCommand.RESET_NODE, config.node_ids[vcm1.heartbeat_message])
+    assert _nmt_states(node, replies) == {vcm1.heartbeat_message: 0}  # its boot-up, no other node's
+    node.codec.restart(rx=[vcm1.feedback_message, vcm1.emcy_message, vcm1.heartbeat_message])
+    assert node.service.rig.drives["vcm_x1"].state is DriveState.SWITCH_ON_DISABLED
+    assert node.service.rig.drives["vcm_x2"].state is DriveState.OPERATION_ENABLED
+    assert (node.service.rig.sample().values["x_m"], node.service.rig.t) == (x_before, t_before)
+    answer = node.sync()  # its counters start again from 0, and the others' go on: no reject here
+    assert answer.statusword(vcm1) == SW_DISABLED
+
+
+def test_nmt_reset_node_to_every_node_powers_the_machine_up_again(config, make_node) -> None:
+    """After a reset node to node 0 the same frames give the same answers, byte for byte, as
+    after the emulator's start: plant, drives, counters and rig time as at power-on."""
+    node = make_node()
+    enable_all(node)
+    _push(node, 30)
+    first = node.output_frames()
+    assert node.service.rig.sample().values["x_m"] != node.service.power_ups[0]["plant_state"]["x_m"]
+    replies = _nmt(node, NmtCommand.RESET_NODE, 0)
+    assert _nmt_states(node, replies) == {name: 0 for name in config.heartbeat_messages()}
+    node.codec.restart(rx=config.tx_messages())
+    node.answers.clear()
+    enable_all(node)
+    _push(node, 30)
+    assert node.output_frames() == first
+    assert [p["cause"] for p in node.service.power_ups] == ["start", "nmt reset_node"]
+    assert node.service.power_ups[1]["plant_state"] == node.service.power_ups[0]["plant_state"]
+
+
+def test_nmt_commands_for_other_nodes_or_unknown_change_nothing(config, make_node) -> None:
+    node = make_node()
+    enable_all(node)
+    for command, node_id in ((NmtCommand.RESET_NODE, 42), (NmtCommand.STOP, 99), (0x55, 0), (0x55, 1)):
+        assert _nmt(node, command, node_id) == []
+    node.command_all(0x0F)
+    answer = node.sync()
+    assert all(answer.statusword(d) == SW_OPERATION_ENABLED for d in config.drives)
+    assert node.service.report()["nmt"]["commands"] == {"unknown": 2}

@@ -13,7 +13,7 @@ from canwire.codec import bitrate_switches, load_dbc
 
 DBC = Path(__file__).resolve().parent.parent / "dbc"
 TWINS = sorted(DBC.glob("*_fd.dbc"))
-CLASSIC_ONLY = ("SYNC", "EMCY", "Emcy", "Heartbeat", "Hb", "Job", "Host", "Sync")  # name parts of non-PDOs
+CLASSIC_ONLY = ("NMT", "SYNC", "EMCY", "Emcy", "Heartbeat", "Hb", "Job", "Host", "Sync")  # name parts of non-PDOs
 
 
 def _layout(message) -> tuple:
