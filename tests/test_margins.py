@@ -14,7 +14,7 @@ from scipy.integrate import quad_vec
 from scipy.linalg import expm
 from scipy.optimize import brentq
 
-from controller.analysis.margins import discretize_with_delay, loop_margins
+from controller.analysis.margins import delayed_gain_loop_radius, discretize_with_delay, loop_margins
 from controller.rigs.fine_stage.analysis import analyse_fine_stage, coupled_margins, coupled_state_space, mimo_stability, nominal_loops, nominal_margins
 from controller.laws.pid import PidGains, default_pole_set, design_pid_by_pole_placement, discretize_pid
 from controller.rigs.fine_stage.model import FineStageModelParams, frequency_response, nominal_theta_plant, nominal_x_plant
@@ -219,3 +219,47 @@ def test_results_serialise_to_json(params: FineStageModelParams, gains: tuple[Pi
     textbook = loop_margins(_continuous([1.0], [1.0, 1.0, 0.0]), 100.0)
     assert json.loads(json.dumps(textbook.to_dict()))["gain_margin_db"] is None
     assert all(isinstance(v, (float, type(None))) for v in textbook.to_dict().values())
+
+
+# ---- a delayed gain loop, and the rigs' refusal of unstable designs --------------------------------
+
+
+@pytest.mark.parametrize("delay_periods", [0, 1])
+def test_delayed_gain_loop_radius_matches_the_integrator_by_hand(delay_periods: int) -> None:
+    """y' = K u under u = -g y, sampled at T: with no delay y[k+1] = (1 - gKT) y[k], radius
+    |1 - gKT|; with one period, z^2 - z + gKT = 0, stable iff gKT < 1."""
+    A, B, C, T, K = np.zeros((1, 1)), np.ones((1, 1)), np.ones((1, 1)), 0.001, 2.0
+    for gKT in (0.3, 0.9, 1.1, 1.9, 2.1):
+        radius = delayed_gain_loop_radius(A, B * K, C, gKT / (K * T), T, delay_periods * T)
+        expected = abs(1 - gKT) if delay_periods == 0 else float(np.max(np.abs(np.roots([1.0, -1.0, gKT]))))
+        assert radius == pytest.approx(expected, rel=1e-9), gKT
+
+
+def test_the_fine_stage_refuses_a_pid_design_its_analysis_finds_unstable(tmp_path) -> None:
+    """The 1 kHz design at 50 Hz (radius 2.5), and the 50 Hz rig's earlier theta_y loop at
+    2.5 Hz (radius 1.015: its 20 s step diverged), are refused at start; the shipped configs load."""
+    from canwire.config import ConfigError
+    from controller.rigs.fine_stage.jobs import load_config
+
+    rigs = Path(__file__).resolve().parent.parent / "rigs"
+    with pytest.raises(ConfigError, match=r"controller\.toml: loops: the PID design's closed loop is unstable .* spectral radius 2\.5"):
+        load_config(str(rigs / "fine_stage" / "controller.toml"), 0.02)
+    slow = tmp_path / "controller.toml"
+    slow.write_text(f'extends = "{rigs / "fine_stage_50hz" / "controller.toml"}"\n'
+                    "[loops.theta_y]\nbandwidth_hz = 2.5\ndamping = 0.7\nreal_pole_ratio = 4.0\n")
+    with pytest.raises(ConfigError, match=r"spectral radius 1\.01"):
+        load_config(str(slow), None)
+    for name in ("fine_stage", "fine_stage_50hz", "fine_stage_variant"):
+        load_config(str(rigs / name / "controller.toml"), None)
+
+
+def test_the_xy_table_refuses_a_servo_its_analysis_finds_unstable(tmp_path) -> None:
+    from canwire.config import ConfigError
+    from controller.rigs.xy_table.jobs import load_config
+
+    rig = Path(__file__).resolve().parent.parent / "rigs" / "xy_table"
+    load_config(str(rig / "controller.toml"), None)
+    light = tmp_path / "controller.toml"
+    light.write_text(f'extends = "{rig / "controller.toml"}"\n[servo]\ndamping = 0.05\n')
+    with pytest.raises(ConfigError, match=r"servo\.damping: the x axis's P servo .* unstable .* spectral radius 1\.0"):
+        load_config(str(light), None)

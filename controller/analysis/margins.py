@@ -218,6 +218,30 @@ def discretize_with_delay(
     return Ad, B_late, A_rest @ B_frac, n_full
 
 
+def delayed_gain_loop_radius(A: np.ndarray, B: np.ndarray, C: np.ndarray, gain: float, period: float,
+                             delay: float) -> float:
+    """Spectral radius of a plant (A, B, C; one input, one output) sampled each period under
+    u[k] = -gain y[k], the command taking effect `delay` after its sample (ZOH, as
+    discretize_with_delay); the loop is stable iff it is < 1."""
+    Ad, B_late, B_early, n = discretize_with_delay(A, B, period, delay)
+    nx, m = A.shape[0], n + 1  # the state, and the inputs u[k-1] ... u[k-n-1] still to take effect
+    M = np.zeros((nx + m, nx + m))
+    feedback = -gain * np.asarray(C, dtype=float).reshape(1, nx)  # u[k] as a row on the state
+    now = np.hstack([feedback, np.zeros((1, m))])
+
+    def past(j: int) -> np.ndarray:  # u[k-j] as a row on the loop's state
+        row = np.zeros((1, nx + m))
+        row[0, nx + j - 1] = 1.0
+        return row
+
+    newer = now if n == 0 else past(n)  # u[k-n], then u[k-n-1]: the two inputs of this period
+    M[:nx] = np.hstack([Ad, np.zeros((nx, m))]) + B_late @ newer + B_early @ past(n + 1)
+    M[nx:nx + 1] = now
+    for j in range(1, m):
+        M[nx + j:nx + j + 1] = past(j)
+    return float(np.max(np.abs(np.linalg.eigvals(M))))
+
+
 def controller_state_space(gains: PidGains, period: float) -> tuple[np.ndarray, ...]:
     num, den = discretize_pid(gains, period)
     return signal.tf2ss(num, den)

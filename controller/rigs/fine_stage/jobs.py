@@ -18,7 +18,7 @@ from controller.results import common_results, write_trace_csv
 from controller.rig import RESET, ContinuedLaw, Job, JobContext, JobOutcome, Parameter, identification_plan, run_identification_job
 from controller.rigs.fine_stage.config import DECOUPLING_MODES, ControllerConfig, load_controller_config
 from controller.rigs.fine_stage.identification import IDENTIFICATION, stabiliser
-from controller.rigs.fine_stage.law import FineStageLaw, build_decoupler, build_fine_stage_law
+from controller.rigs.fine_stage.law import FineStageLaw, build_decoupler, build_fine_stage_law, refuse_unstable
 from controller.rigs.fine_stage.results import build_results
 
 L_FX_RANGE = (-0.2, 0.2)  # m: what the request carries; the decoupler's reach is checked per config
@@ -27,7 +27,9 @@ MAX_DURATION_S = 25.0
 
 
 def load_config(path: str, period_s: float | None) -> ControllerConfig:
-    return load_controller_config(path, period_s=period_s)
+    config = load_controller_config(path, period_s=period_s)
+    refuse_unstable(config)
+    return config
 
 
 def hold(config: ControllerConfig, measured: dict[str, float]):

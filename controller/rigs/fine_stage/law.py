@@ -10,7 +10,8 @@ from __future__ import annotations
 
 from typing import Callable
 
-from controller.rigs.fine_stage.analysis import analyse_fine_stage
+from canwire.config import ConfigError
+from controller.rigs.fine_stage.analysis import analyse_fine_stage, mimo_stability
 from controller.rigs.fine_stage.config import ControllerConfig, LoopConfig, StepScenario
 from controller.laws.decoupling import Decoupler, thrust_ratio
 from controller.laws.pid import DiscretePid, PidGains, bandwidth_poles, design_pid_by_pole_placement
@@ -84,6 +85,22 @@ def build_fine_stage_law(config: ControllerConfig) -> tuple[FineStageLaw, dict]:
         "analysis": analysis.to_dict(),
     }
     return law, design
+
+
+def refuse_unstable(config: ControllerConfig) -> None:
+    """A design whose own analysis says its closed loop is unstable (the full coupled model, the
+    config's L_fx and decoupling, its analysis delay) is refused at start: it would run, and
+    diverge, on the machine (a job at another L_fx is the experiment's, and is not refused)."""
+    gains_x, gains_theta = design_gains(config)
+    decoupler = build_decoupler(config)
+    delay_s = config.timing.analysis_loop_delay_s
+    mimo = mimo_stability(config.model, decoupler.L_phys, gains_x, gains_theta, config.timing.period_s, delay_s,
+                          k21=decoupler.k21)
+    if not mimo.stable:
+        raise ConfigError(f"{config.path}: loops: the PID design's closed loop is unstable on the full coupled model "
+                          f"at L_fx = {config.actuation.L_fx:g} m, period {config.timing.period_s:g} s, "
+                          f"{delay_s:g} s of delay (timing.analysis_loop_delay_s): spectral radius "
+                          f"{mimo.spectral_radius:.3f}; choose other [loops.x] / [loops.theta_y] poles")
 
 
 def loop_poles(loop: LoopConfig) -> tuple[complex, ...]:

@@ -23,7 +23,7 @@ from controller.laws.cross_coupling import CrossCouplingGains
 from controller.rigs.xy_table.config import XYControllerConfig, load_xy_controller_config
 from controller.rigs.xy_table.friction_id import FrictionExperiment, identify_all, model_levels
 from controller.rigs.xy_table.identification import IDENTIFICATION
-from controller.rigs.xy_table.law import ContouringLaw
+from controller.rigs.xy_table.law import ContouringLaw, refuse_unstable
 from controller.rigs.xy_table.reference import ANGLE, RADIUS, circle_reference
 from controller.rigs.xy_table.results import build_contour_results
 
@@ -33,7 +33,9 @@ MOVE_DURATION_S = 1.0  # a move's observation time when the request gives 0 (10 
 
 
 def load_config(path: str, period_s: float | None) -> XYControllerConfig:
-    return load_xy_controller_config(path, period_s=period_s)
+    config = load_xy_controller_config(path, period_s=period_s)
+    refuse_unstable(config)
+    return config
 
 
 def servo_only(config: XYControllerConfig) -> XYControllerConfig:

@@ -11,6 +11,10 @@ mismatch is the contour error cross-coupling is there to cut.
 
 from __future__ import annotations
 
+import numpy as np
+
+from canwire.config import ConfigError
+from controller.analysis.margins import delayed_gain_loop_radius
 from controller.rigs.xy_table.config import AXES, XYControllerConfig
 from controller.rigs.xy_table.reference import ANGLE, RADIUS
 from controller.laws.cross_coupling import ContourPoint, CrossCouplingController
@@ -21,6 +25,23 @@ from controller.laws.velocity import BackwardDifference
 def servo_gain(gain: float, time_constant_s: float, damping: float) -> float:
     """Kp [PWM#/m] that gives the P-controlled axis the closed-loop damping `damping`."""
     return 1.0 / (4.0 * damping**2 * time_constant_s * gain)
+
+
+def refuse_unstable(config: XYControllerConfig) -> None:
+    """A servo whose own analysis says an axis's loop is unstable (its model K/(s(tau s + 1))
+    sampled at the period, the P gain, the analysis delay) is refused at start: it would run, and
+    diverge, on the machine. The servo loops only: cross-coupling and friction feed-forward act
+    on the contour and on the velocity's sign, not in this linear check."""
+    delay_s = config.timing.analysis_loop_delay_s
+    for axis, m in config.axes.items():
+        A = np.array([[0.0, 1.0], [0.0, -1.0 / m.time_constant_s]])
+        B = np.array([[0.0], [m.gain / m.time_constant_s]])
+        kp = servo_gain(m.gain, m.time_constant_s, config.servo_damping)
+        radius = delayed_gain_loop_radius(A, B, np.array([[1.0, 0.0]]), kp, config.timing.period_s, delay_s)
+        if radius >= 1.0:
+            raise ConfigError(f"{config.path}: servo.damping: the {axis} axis's P servo (Kp {kp:.4g} PWM#/m) is unstable "
+                              f"on its model at period {config.timing.period_s:g} s with {delay_s:g} s of delay "
+                              f"(timing.analysis_loop_delay_s): spectral radius {radius:.3f}")
 
 
 class ContouringLaw:
