@@ -154,9 +154,7 @@ class ControlLoop:
 
     def run(self) -> RunResult:
         self._t0 = self.clock()
-        if self.config.reset_on_connect:
-            self.reset_nodes()
-        outcome, reason = self.connect()
+        outcome, reason = self.connect()  # from the state the rig is in: the daemon resets it at its connect
         if outcome is None:
             outcome, reason = self.enable()
         closed_loop_timing = CycleTiming()  # the statistics describe the closed loop only

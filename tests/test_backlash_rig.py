@@ -242,7 +242,7 @@ def test_each_node_sends_one_heartbeat_though_its_encoder_shares_it():
 
     node = Node(load_emulator_config(RIG / "emulator.toml"))
     try:
-        node.service._send_heartbeats(0, t_due=0.0)
+        node.service._send_heartbeats(0.0, node.service.nodes.all)
         ids = Counter(frame.arbitration_id for frame in node.drain().frames)
     finally:
         node.close()

@@ -98,7 +98,8 @@ def test_second_dbc_variant_needs_no_code_change(tmp_path):
     variant = run_pair(tmp_path / "variant", "--L-fx", "0.033", rig="fine_stage_variant")
     assert main.returncode == 0 and variant.returncode == 0, variant.stderr
     variant_db = load_dbc(str(ROOT / "dbc" / "fine_stage_variant_fd.dbc"))
-    assert all(m.is_extended_frame for m in variant_db.messages)
+    # Every message on extended IDs but NMT, whose standard ID 0x000 CiA 301 fixes.
+    assert all(m.is_extended_frame for m in variant_db.messages if m.name != "NMT")
     assert set(variant.controller["frames"]["tx"]) == {"StageSync", "AxisX1_Cmd", "AxisX2_Cmd", "AxisRy_Cmd", "HostJobSts", "CtrlHb"}
     assert variant.controller["frames"]["errors_total"] == 0
     m, v = metrics(main.controller), metrics(variant.controller)
