@@ -9,7 +9,8 @@ import sys
 from canwire.daemon import (
     EXIT_OK, EXIT_RUN_FAILED, StopFlag, add_bus_arguments, finite_non_negative, load_then_open_bus, non_negative, positive, setup_logging, write_json,
 )
-from emulator.config import load_emulator_config
+from emulator.config import EmulatorConfig, load_emulator_config
+from emulator.faults import Fault, load_faults
 from emulator.service import EmulatorService, Pacing
 
 PROGRAM = "canrig emulator"
@@ -32,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="realtime: send each answer when the rig's modelled bus ([bus]) would have carried it, "
                              "so candump shows the wire's gaps and the controller meets them; costs a busy-wait "
                              "of the answers' wire time per SYNC (default: off, the burst goes at once)")
+    parser.add_argument("--faults", help="play this fault schedule (TOML, README \"Fault injection\"), by rig time")
     parser.add_argument("--results", help="write frame counts and timing statistics here (JSON) at exit")
     add_bus_arguments(parser)
     return parser
@@ -44,13 +46,13 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--wire-timing holds answers to the wall clock: realtime only (--pacing realtime)")
     setup_logging(args.log_level, PROGRAM)
     stop = StopFlag()
-    started = load_then_open_bus(PROGRAM, args, lambda: load_emulator_config(args.config, period_s=args.period))
+    started = load_then_open_bus(PROGRAM, args, lambda: _load(args))
     if isinstance(started, int):
         return started
-    config, bus, where = started
+    (config, faults), bus, where = started
     try:
         service = EmulatorService(config, bus, Pacing(args.pacing), command_delay_s=args.command_delay,
-                                  busy_poll_s=args.busy_poll_us * 1e-6, wire_timing=args.wire_timing)
+                                  busy_poll_s=args.busy_poll_us * 1e-6, wire_timing=args.wire_timing, faults=faults)
         log.info("emulating %s on %s, %s pacing", config.path.name, where, args.pacing)
         stop.notifier.ready(f"emulating {config.path.parent.name} on {where}, {args.pacing}")
         service.run(stop)
@@ -66,6 +68,11 @@ def main(argv: list[str] | None = None) -> int:
         bus.shutdown()
         logging.shutdown()
     return EXIT_RUN_FAILED if service.run_failed else EXIT_OK
+
+
+def _load(args: argparse.Namespace) -> tuple[EmulatorConfig, list[Fault]]:
+    config = load_emulator_config(args.config, period_s=args.period)
+    return config, load_faults(args.faults, config) if args.faults else []
 
 
 if __name__ == "__main__":

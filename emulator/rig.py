@@ -43,6 +43,10 @@ class TickedRig:
         self._pending: list[tuple[int, int, str, int, float]] = []  # (tick, seq, drive, cw, setpoint)
         self._sequence = itertools.count()
         self._emergencies: list[tuple[str, Emergency]] = []
+        # A load on a plant input beside its drive's output (fault injection), changed on ticks
+        # like a command: (tick, seq, input, change), and what each input carries now.
+        self._load_changes: list[tuple[int, int, str, float]] = []
+        self._load = {d.plant_input: 0.0 for d in config.drives}
         self._update_drives()  # power-up: NOT_READY_TO_SWITCH_ON -> SWITCH_ON_DISABLED
 
     # ---- what a rig class provides -------------------------------------------------------
@@ -75,13 +79,20 @@ class TickedRig:
         tick = max(self.ticks_at(t_apply), self.tick)
         heapq.heappush(self._pending, (tick, next(self._sequence), drive, controlword, setpoint))
 
+    def schedule_load(self, t: float, plant_input: str, change: float) -> None:
+        """From rig time t on, `plant_input` carries `change` more beside its drive's output (a
+        load disturbance); scheduled before the plant is integrated past t."""
+        tick = max(self.ticks_at(t), self.tick)
+        heapq.heappush(self._load_changes, (tick, next(self._sequence), plant_input, change))
+
     def advance_to(self, t: float) -> list[tuple[str, Emergency]]:
         """Integrate up to time t, applying due commands; returns the emergencies raised."""
         target = max(self.ticks_at(t), self.tick)
         while self.tick < target:
             self._apply_due_commands()
             next_check = (self.tick // self._watchdog_ticks + 1) * self._watchdog_ticks
-            next_event = self._pending[0][0] if self._pending else target
+            next_event = min(self._pending[0][0] if self._pending else target,
+                             self._load_changes[0][0] if self._load_changes else target)
             stop = min(target, next_check, max(next_event, self.tick + 1))
             self._integrate(stop - self.tick, self._inputs())
             self.tick = stop
@@ -106,13 +117,20 @@ class TickedRig:
         while self._pending and self._pending[0][0] <= self.tick:
             _, _, drive, controlword, setpoint = heapq.heappop(self._pending)
             self.drives[drive].on_command(self.t, controlword, setpoint)
+        while self._load_changes and self._load_changes[0][0] <= self.tick:
+            _, _, plant_input, change = heapq.heappop(self._load_changes)
+            self._load[plant_input] += change
 
     def _update_drives(self) -> None:
         for name, drive in self.drives.items():
             self._emergencies.extend((name, e) for e in drive.update(self.t))
 
     def _inputs(self) -> dict[str, float]:
-        return {self._input_of[name]: drive.output() for name, drive in self.drives.items()}
+        inputs = {self._input_of[name]: drive.output() for name, drive in self.drives.items()}
+        for plant_input, load in self._load.items():
+            if load:  # none without a disturbance: the inputs stay the drives' outputs, bit for bit
+                inputs[plant_input] += load
+        return inputs
 
 
 @dataclass(frozen=True)

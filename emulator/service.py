@@ -40,6 +40,7 @@ from canwire.pacing import Pacing
 from emulator.bus_model import LockstepBus, RealtimeBus
 from emulator.config import DriveConfig, EmulatorConfig
 from emulator.drives.cia402 import EMCY_ID_COLLISION, Emergency
+from emulator.faults import Fault, FaultPlayer
 from emulator.nmt_nodes import NodeStates
 from emulator.rig import PlantSample
 from emulator.rigs import RIGS
@@ -69,8 +70,10 @@ class EmulatorService:
         integrate_ahead: bool = True,
         busy_poll_s: float = 0.0,
         wire_timing: bool = False,
+        faults: list[Fault] | None = None,
     ):
         self.config = config
+        self.faults = FaultPlayer(faults, config) if faults else None  # injected faults (emulator/faults.py)
         self.bus = bus
         self.pacing = pacing
         self.clock = clock
@@ -116,6 +119,10 @@ class EmulatorService:
         config, pacing = self.config, self.pacing
         self.rig = RIGS[config.rig].rig_class(config)
         self.nodes = NodeStates(config)
+        if self.faults is not None:
+            self.faults.restart()
+            for t, plant_input, change in self.faults.disturbances():
+                self.rig.schedule_load(t, plant_input, change)
         self.codec.restart(tx=config.tx_messages(), rx=config.rx_messages())
         self.modelled_bus = (LockstepBus(config.bus, config.period_s, config.controller_compute_s, deferred=self._model_deferred)
                              if pacing is Pacing.LOCKSTEP else None)
@@ -241,6 +248,10 @@ class EmulatorService:
             self.timing.early_syncs += 1
         self.timing.ticks_at_sync += max(self.rig.ticks_at(t) - self.rig.tick, 0)
         self._apply_held_commands(t)
+        if self.faults is not None:
+            for drive, emergency in self.faults.drive_faults_due(t):
+                log.warning("injected fault: drive %s faults (EMCY 0x%04x)", drive, emergency.error_code)
+                self.rig.drives[drive].fault(emergency)
         if self.modelled_bus is not None:
             for apply_t, command in self.modelled_bus.on_sync(frame, t):
                 if command is not None:
@@ -320,13 +331,16 @@ class EmulatorService:
         bus one datagram, so the controller wakes once per SYNC, not twice (a wake-up is the
         dearest item of a cycle on a VM), for the price of encoding the truth first."""
         values = sample.values
+        if self.faults is not None:  # what the sensors report, not what the plant is (the truth frames)
+            values = {**values, **{s.quantity: self.faults.sensor_value(s.name, values[s.quantity], sample.t)
+                                   for s in self.config.sensors}}
         sends = self.nodes.exchanges_pdos
         # (message, frame): what the machine's bus carries, the answers the law waits for
         answers = [(s.message, self._counts_frame(s.message, s.signal, values[s.quantity])) for s in self.config.sensors
                    if sends(s.heartbeat_message)]
         answers += [(d.feedback_message, self._drive_feedback_frame(d)) for d in self.config.drives
                     if self.sync_count % d.tpdo_transmission_type == 0 and sends(d.heartbeat_message)]  # a TPDO every n-th SYNC
-        truth = [self._counts_frame(t.message, t.signal, values[t.quantity]) for t in self.config.truth]
+        truth = [self._counts_frame(t.message, t.signal, sample.values[t.quantity]) for t in self.config.truth]
         first = self.clock()
         if self.wire_timing:
             self._send_at_wire_times([frame for _, frame in answers], truth, received)
@@ -389,6 +403,10 @@ class EmulatorService:
             self.observed_bus.note(message, frame, self._wall_t())
 
     def _transmit(self, frame: can.Message) -> None:
+        if self.faults is not None:
+            frame = self.faults.frame_out(self.codec.name_of(frame), frame, self.rig.t)
+            if frame is None:
+                return
         try:
             self.bus.send(frame)
         except can.CanError as exc:  # a full queue or a bus-off: count, keep running
@@ -518,6 +536,7 @@ class EmulatorService:
                     "commands_not_operational": self.commands_not_operational},
             # counts and rig time above are since the last power-up; the machine's start is the first
             "power_ups": self.power_ups,
+            "faults": [] if self.faults is None else self.faults.report(),
             "links": self.timing.report(),
         }
         model = self.modelled_bus or self.observed_bus

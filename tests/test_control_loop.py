@@ -119,6 +119,7 @@ class Rig:
         law,
         emulator_hook: Callable[[EmulatorService], bool] | None = None,
         wrap_controller_bus: Callable[[can.BusABC], object] | None = None,
+        faults: list | None = None,
     ):
         self.config = controller_config
         self.law = copy.deepcopy(law)
@@ -126,7 +127,7 @@ class Rig:
         self.emulator_bus = can.Bus(interface="virtual", channel=channel)
         self.controller_raw_bus = can.Bus(interface="virtual", channel=channel)
         self.listener = can.Bus(interface="virtual", channel=channel)
-        self.service = EmulatorService(emulator_config, self.emulator_bus, EmulatorPacing.LOCKSTEP)
+        self.service = EmulatorService(emulator_config, self.emulator_bus, EmulatorPacing.LOCKSTEP, faults=faults)
         bus = wrap_controller_bus(self.controller_raw_bus) if wrap_controller_bus else self.controller_raw_bus
         self.controller_bus = ControllerBus(controller_config, bus)
         self.hook = emulator_hook
@@ -418,9 +419,7 @@ def test_command_watchdog_fault_stops_the_run_naming_every_drive(
 
 
 def test_enable_sequence_resets_a_drive_that_starts_in_fault(make_rig, controller_config, role_to_drive) -> None:
-    # Without the NMT reset at connect, which would power the drive up anew, its fault cleared.
-    short = dataclasses.replace(controller_config, scenario=dataclasses.replace(controller_config.scenario, duration_s=0.05),
-                                reset_on_connect=False)
+    short = dataclasses.replace(controller_config, scenario=dataclasses.replace(controller_config.scenario, duration_s=0.05))
     some_fault = Emergency(error_code=0x5000, error_register=0x01)
     rig = make_rig(controller_config=short)
     # Before the first SYNC (the thread only waits for frames): the drive's first update
@@ -451,9 +450,8 @@ def test_enable_sequence_resets_a_drive_that_starts_in_fault(make_rig, controlle
     [("connect", "stop requested while connecting"), ("enable", "stop requested while enabling"),
      ("scenario", "stop requested during the scenario")],
 )
-def test_stop_request_gives_stopped_and_disabled_drives(make_rig, controller_config, role_to_drive, phase, reason) -> None:
-    # The phases are told apart by counting should_stop's calls: without the NMT reset's own.
-    rig = make_rig(controller_config=dataclasses.replace(controller_config, reset_on_connect=False))
+def test_stop_request_gives_stopped_and_disabled_drives(make_rig, role_to_drive, phase, reason) -> None:
+    rig = make_rig()
     calls = []
 
     def should_stop() -> bool:

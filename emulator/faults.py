@@ -1,0 +1,200 @@
+"""Fault injection: a schedule of faults the emulator plays on its nodes, its frames and its
+plant, by rig time, so that a user can see how a controller reacts (README "Fault injection").
+
+A schedule is a TOML file (the emulator's `--faults`), one `[[fault]]` table per fault:
+
+    seed = 1                  # the random faults' (drop, corrupt, sensor_noise) generator
+    [[fault]]
+    kind = "sensor_bias"      # one of KINDS
+    target = "x_m"            # what it acts on: a sensor, a drive, a message or a plant input
+    at_s = 0.5                # rig time it begins (lockstep: exact; realtime: the wall clock's)
+    duration_s = 0.2          # how long it lasts (absent: to the end of the run)
+    value = 2e-6              # the kind's parameters (KINDS)
+
+Faults on frames act where the frames leave the emulator: a dropped frame is lost to every
+receiver, a corrupted one arrives with bits flipped above the link layer (a gateway's memory),
+where only the E2E CRC can catch it. The lockstep bus model still places both (it models the
+wire, which carried them), and a silent node's frames too. Time is an argument: nothing here
+reads a clock; random faults draw from a generator seeded per fault, so a lockstep run with
+faults is as repeatable as one without.
+"""
+
+from __future__ import annotations
+
+import random
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+
+from canwire.config import Section, load_toml
+from emulator.config import EmulatorConfig
+from emulator.drives.cia402 import Emergency
+
+# kind -> (what `target` names, {parameter: (type, default or None if required)})
+KINDS: dict[str, tuple[str, dict[str, tuple[type, Any]]]] = {
+    "drop": ("message", {"fraction": (float, 1.0)}),
+    "corrupt": ("message", {"fraction": (float, 1.0)}),
+    "sensor_bias": ("sensor", {"value": (float, None)}),
+    "sensor_noise": ("sensor", {"std": (float, None)}),
+    "sensor_stuck": ("sensor", {}),
+    "lost_counts": ("sensor", {"counts": (int, None)}),
+    "node_silent": ("node", {}),
+    "drive_fault": ("drive", {"error_code": (int, 0x2310), "error_register": (int, 0x03)}),
+    "load_disturbance": ("plant_input", {"value": (float, None)}),
+}
+# Faults that last: lost counts are an encoder's permanent offset, a drive fault lasts until a
+# fault reset; neither takes a duration.
+WITHOUT_DURATION = ("lost_counts", "drive_fault")
+
+
+@dataclass
+class Fault:
+    index: int
+    kind: str
+    target: str
+    at_s: float
+    end_s: float  # inf: to the end
+    parameters: dict[str, Any]
+    rng: random.Random
+    hits: int = 0  # frames dropped or corrupted, samples changed, drives faulted
+    held: float | None = field(default=None, repr=False)  # sensor_stuck: the value it holds
+
+    def active(self, t: float) -> bool:
+        return self.at_s <= t < self.end_s
+
+    def report(self) -> dict:
+        end = None if self.end_s == float("inf") else self.end_s
+        return {"kind": self.kind, "target": self.target, "at_s": self.at_s, "end_s": end, **self.parameters,
+                "hits": self.hits}
+
+
+def load_faults(path: str | Path, config: EmulatorConfig) -> list[Fault]:
+    """The schedule at `path`, checked against the rig: every problem is one line naming the
+    file, the fault and the key."""
+    top = load_toml(path).only("seed", "fault")
+    seed = top.get("seed", int, 0)
+    entries = top.values.get("fault", [])
+    if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
+        raise top.error("fault", "expected [[fault]] tables")
+    return [_fault(i, Section(entry, f"fault[{i}].", top.path), config, seed) for i, entry in enumerate(entries)]
+
+
+def _fault(index: int, s: Section, config: EmulatorConfig, seed: int) -> Fault:
+    kind = s.choice("kind", tuple(KINDS))
+    target_kind, parameters = KINDS[kind]
+    s.only("kind", "target", "at_s", "duration_s", *parameters)
+    target = s.choice("target", _targets(config, target_kind))
+    at_s = s.non_negative("at_s")
+    if kind in WITHOUT_DURATION and "duration_s" in s.values:
+        raise s.error("duration_s", f"a {kind} lasts (it takes no duration)")
+    end_s = at_s + s.positive("duration_s") if "duration_s" in s.values else float("inf")
+    values = {}
+    for name, (kind_of, default) in parameters.items():
+        values[name] = s.get(name, kind_of, default) if default is not None else s.get(name, kind_of)
+    if "fraction" in values and not 0.0 < values["fraction"] <= 1.0:
+        raise s.error("fraction", f"must be in (0, 1], got {values['fraction']!r}")
+    if "std" in values:
+        s.positive("std")
+    if kind == "drive_fault" and not 0 < values["error_code"] <= 0xFFFF:
+        raise s.error("error_code", f"must be a CiA 301 error code, 0x0001-0xffff, got {values['error_code']!r}")
+    return Fault(index, kind, target, at_s, end_s, values, random.Random(seed * 1009 + index))
+
+
+def _targets(config: EmulatorConfig, target_kind: str) -> tuple[str, ...]:
+    if target_kind == "message":
+        return tuple(config.tx_messages())
+    if target_kind == "sensor":
+        return tuple(s.name for s in config.sensors)
+    if target_kind == "drive":
+        return tuple(d.name for d in config.drives)
+    if target_kind == "node":
+        return tuple(d.name for d in config.drives) + tuple(s.name for s in config.sensors)
+    return tuple(d.plant_input for d in config.drives)
+
+
+class FaultPlayer:
+    """The schedule at play: what the service asks at each frame, sample and SYNC."""
+
+    def __init__(self, faults: list[Fault], config: EmulatorConfig):
+        self.faults = faults
+        self._frame_faults: dict[str, list[Fault]] = {}  # message -> drop/corrupt/silent faults on it
+        self._messages_of_node = {d.name: (d.feedback_message, d.emcy_message, d.heartbeat_message) for d in config.drives}
+        self._messages_of_node.update({s.name: (s.message,) for s in config.sensors})
+        for fault in faults:
+            if fault.kind in ("drop", "corrupt"):
+                self._frame_faults.setdefault(fault.target, []).append(fault)
+            elif fault.kind == "node_silent":
+                for message in self._messages_of_node[fault.target]:
+                    self._frame_faults.setdefault(message, []).append(fault)
+        self._sensor_faults = {s.name: [f for f in faults if f.target == s.name and f.kind.startswith(("sensor", "lost"))]
+                               for s in config.sensors}
+        self._counts = {s.name: config.db.get_message_by_name(s.message).get_signal_by_name(s.signal).scale
+                        for s in config.sensors}
+        self._drive_faults = [f for f in faults if f.kind == "drive_fault"]
+
+    def frame_out(self, message: str, frame: can.Message, t: float) -> can.Message | None:
+        """The frame as it leaves (None: dropped, or its node silent)."""
+        for fault in self._frame_faults.get(message, ()):
+            if not fault.active(t):
+                continue
+            if fault.kind == "node_silent" or fault.rng.random() < fault.parameters["fraction"]:
+                fault.hits += 1
+                if fault.kind == "corrupt":
+                    return _flip_a_bit(frame, fault.rng)
+                return None
+        return frame
+
+    def sensor_value(self, sensor: str, value: float, t: float) -> float:
+        """What a sensor reports of the true `value` at rig time t."""
+        for fault in self._sensor_faults[sensor]:
+            if not fault.active(t):
+                continue
+            fault.hits += 1
+            if fault.kind == "sensor_bias":
+                value += fault.parameters["value"]
+            elif fault.kind == "sensor_noise":
+                value += fault.rng.gauss(0.0, fault.parameters["std"])
+            elif fault.kind == "lost_counts":
+                value += fault.parameters["counts"] * self._counts[sensor]
+            else:  # sensor_stuck: the first value it saw, from then on
+                fault.held = value if fault.held is None else fault.held
+                value = fault.held
+        return value
+
+    def drive_faults_due(self, t: float) -> list[tuple[str, Emergency]]:
+        """The drives to fault at this SYNC (each fault once: a fault reset clears it for good)."""
+        due = [f for f in self._drive_faults if f.hits == 0 and t >= f.at_s]
+        for fault in due:
+            fault.hits = 1
+        return [(f.target, Emergency(f.parameters["error_code"], f.parameters["error_register"])) for f in due]
+
+    def disturbances(self) -> list[tuple[float, str, float]]:
+        """(rig time, plant input, change of its load): each load disturbance's start and end."""
+        edges = []
+        for fault in self.faults:
+            if fault.kind == "load_disturbance":
+                edges.append((fault.at_s, fault.target, fault.parameters["value"]))
+                if fault.end_s != float("inf"):
+                    edges.append((fault.end_s, fault.target, -fault.parameters["value"]))
+        return edges
+
+    def restart(self) -> None:
+        """A power-up (an NMT reset of every node): the schedule plays again from rig time 0."""
+        for fault in self.faults:
+            fault.held = None
+            if fault.kind == "drive_fault":
+                fault.hits = 0
+
+    def report(self) -> list[dict]:
+        return [fault.report() for fault in self.faults]
+
+
+def _flip_a_bit(frame: can.Message, rng: random.Random) -> can.Message:
+    """A copy of `frame` with one payload bit flipped (CRC-8 catches every single-bit error)."""
+    data = bytearray(frame.data)
+    bit = rng.randrange(len(data) * 8)
+    data[bit // 8] ^= 1 << (bit % 8)
+    return can.Message(arbitration_id=frame.arbitration_id, data=data, is_extended_id=frame.is_extended_id,
+                       is_fd=frame.is_fd, bitrate_switch=frame.bitrate_switch)

@@ -1,0 +1,144 @@
+"""Fault injection (emulator/faults.py): each fault of the catalogue, scheduled by rig time, and
+the reaction the README's table promises, in lockstep against the real ControlLoop (the harness
+of tests/test_control_loop.py: an EmulatorService thread and the controller on a virtual bus).
+
+The step scenario runs 0.3 s; a fault acts from 0.1 s on. Times in the traces are the closed
+loop's: its row i is the answer to SYNC i + 6 (connect and enable before it), rig time
+(i + 6) periods. A cycle whose answer is lost waits out the lockstep feedback timeout, so the
+tests that lose frames shorten it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from canwire.config import ConfigError
+from controller.loop import Outcome
+from emulator.faults import load_faults
+from test_control_loop import (  # noqa: F401  (fixtures)
+    SYNCS_BEFORE_CLOSED_LOOP, _with_timing, controller_config, emulator_config, law_template, make_rig, role_to_drive,
+)
+
+PERIOD = 0.001
+START_S = 0.1
+
+
+def _faults(tmp_path: Path, emulator_config, body: str, seed: int = 7):
+    path = tmp_path / "faults.toml"
+    path.write_text(f"seed = {seed}\n{body}")
+    return load_faults(path, emulator_config)
+
+
+def _run(make_rig, tmp_path, emulator_config, body: str, controller_config=None):
+    rig = make_rig(faults=_faults(tmp_path, emulator_config, body),
+                   **({} if controller_config is None else {"controller_config": controller_config}))
+    run = rig.run()
+    rig.stop_emulator()
+    trace = {kind: {k: np.array(v) for k, v in getattr(run.trace, kind).items()} for kind in ("measured", "true")}
+    rig_t = np.array(run.trace.t) + (SYNCS_BEFORE_CLOSED_LOOP + 1) * PERIOD  # the fault's clock
+    return run, trace, rig_t, rig.service.report()["faults"], rig
+
+
+def test_a_sensor_bias_moves_the_plant_by_it_under_closed_loop(make_rig, tmp_path, emulator_config) -> None:
+    """The loop follows the biased reading: at rest the true x sits the bias away (the controller
+    cannot tell; the truth frames show it)."""
+    run, trace, t, faults, rig = _run(make_rig, tmp_path, emulator_config,
+                                      '[[fault]]\nkind = "sensor_bias"\ntarget = "x_sensor"\nat_s = 0.1\nvalue = 2e-6\n')
+    assert run.outcome is Outcome.COMPLETED
+    offset = trace["measured"]["x_m"] - trace["true"]["x_m"]
+    assert np.all(np.abs(offset[t < START_S]) < 1e-9)  # the sensor's 1 nm counts
+    assert np.all(np.abs(offset[t >= START_S + PERIOD] - 2e-6) < 1e-9)
+    assert faults[0]["hits"] == rig.service.sync_count - 99  # a sample at each SYNC from the 100th (0.1 s) on
+
+
+@pytest.mark.parametrize("kind, extra", [("sensor_stuck", ""), ("lost_counts", "counts = 500\n")])
+def test_a_stuck_sensor_holds_and_lost_counts_offset_for_good(make_rig, tmp_path, emulator_config, kind, extra) -> None:
+    run, trace, t, _, _ = _run(make_rig, tmp_path, emulator_config,
+                               f'[[fault]]\nkind = "{kind}"\ntarget = "x_sensor"\nat_s = 0.1\n{extra}')
+    assert run.outcome is Outcome.COMPLETED
+    after = t >= START_S + PERIOD
+    measured, true = trace["measured"]["x_m"][after], trace["true"]["x_m"][after]
+    if kind == "sensor_stuck":
+        assert np.all(measured == measured[0]) and np.ptp(true) > 1e-6  # the stage moves on unseen
+    else:
+        assert np.all(np.abs(measured - true - 500e-9) < 1e-9)
+
+
+def test_sensor_noise_has_its_deviation_and_repeats_with_its_seed(make_rig, tmp_path, emulator_config) -> None:
+    body = '[[fault]]\nkind = "sensor_noise"\ntarget = "theta_sensor"\nat_s = 0.1\nstd = 2e-7\n'
+    first = _run(make_rig, tmp_path, emulator_config, body)
+    second = _run(make_rig, tmp_path, emulator_config, body)
+    for (run, trace, t, _, _) in (first, second):
+        assert run.outcome is Outcome.COMPLETED
+    noise = (first[1]["measured"]["theta_y"] - first[1]["true"]["theta_y"])[first[2] >= START_S + PERIOD]
+    assert 0.8 * 2e-7 < np.std(noise) < 1.2 * 2e-7  # 199 samples, quantised to 10 nrad
+    assert np.array_equal(first[1]["measured"]["theta_y"], second[1]["measured"]["theta_y"])  # lockstep: repeatable
+
+
+def test_dropped_frames_are_skipped_counters_and_incomplete_cycles(make_rig, tmp_path, emulator_config,
+                                                                   controller_config) -> None:
+    run, _trace, _t, faults, rig = _run(make_rig, tmp_path, emulator_config,
+                                        '[[fault]]\nkind = "drop"\ntarget = "XSENS_Position"\nat_s = 0.1\n'
+                                        'duration_s = 0.1\nfraction = 0.3\n',
+                                        _with_timing(controller_config, lockstep_feedback_timeout_s=0.2))
+    dropped = faults[0]["hits"]
+    skipped = rig.controller_bus.codec.stats.errors["skipped_counter"]
+    assert run.outcome is Outcome.COMPLETED and 15 <= dropped <= 45
+    # A lost reading is a cycle without it; the next reading's counter has skipped (a run of
+    # losses, one skip), and E2E rejects that frame too: its cycle goes without as well.
+    assert 0 < skipped <= dropped
+    assert run.timing.incomplete_feedback == dropped + skipped
+
+
+def test_corrupted_frames_are_caught_by_the_crc_one_each(make_rig, tmp_path, emulator_config, controller_config) -> None:
+    run, _trace, _t, faults, rig = _run(make_rig, tmp_path, emulator_config,
+                                        '[[fault]]\nkind = "corrupt"\ntarget = "THSENS_Angle"\nat_s = 0.1\n'
+                                        'duration_s = 0.1\nfraction = 0.2\n',
+                                        _with_timing(controller_config, lockstep_feedback_timeout_s=0.2))
+    assert run.outcome is Outcome.COMPLETED and faults[0]["hits"] > 5
+    assert rig.controller_bus.codec.stats.errors["bad_crc"] == faults[0]["hits"]
+
+
+def test_an_injected_drive_fault_stops_the_run_with_its_emcy(make_rig, tmp_path, emulator_config, role_to_drive) -> None:
+    run, _trace, _t, faults, _ = _run(make_rig, tmp_path, emulator_config,
+                                      '[[fault]]\nkind = "drive_fault"\ntarget = "vcm_x2"\nat_s = 0.1\nerror_code = 0x4210\n')
+    role = next(r for r, d in role_to_drive.items() if d == "vcm_x2")
+    assert run.outcome is Outcome.DRIVE_FAULT and role in run.reason
+    assert (role, 0x4210, 0x03) in run.emergencies  # CiA 301: over-temperature
+    assert faults[0]["hits"] == 1
+
+
+def test_a_silent_node_is_lost_feedback(make_rig, tmp_path, emulator_config) -> None:
+    run, trace, t, _, _ = _run(make_rig, tmp_path, emulator_config,
+                               '[[fault]]\nkind = "node_silent"\ntarget = "theta_sensor"\nat_s = 0.1\n')
+    assert run.outcome is Outcome.FEEDBACK_LOST and "theta_y" in run.reason  # the controller's role of that sensor
+    assert np.all(np.isnan(trace["measured"]["theta_y"][t >= START_S + PERIOD]))
+
+
+def test_a_load_disturbance_pushes_the_stage_and_the_loop_takes_it_back(make_rig, tmp_path, emulator_config) -> None:
+    run, trace, t, _, _ = _run(make_rig, tmp_path, emulator_config,
+                               '[[fault]]\nkind = "load_disturbance"\ntarget = "f_x1"\nat_s = 0.1\n'
+                               'duration_s = 0.05\nvalue = 2.0\n')
+    assert run.outcome is Outcome.COMPLETED
+    without = _run(make_rig, tmp_path, emulator_config, "")[1]
+    push = trace["true"]["x_m"] - without["true"]["x_m"]
+    assert np.all(push[t <= START_S] == 0.0)  # bit for bit the undisturbed run until it starts
+    assert np.max(np.abs(push[(t > START_S) & (t < START_S + 0.05)])) > 1e-7  # 2 N on a 2e4 N/m flexure
+    assert abs(push[-1]) < 0.2 * np.max(np.abs(push))  # the PID's integral takes the stage back
+
+
+@pytest.mark.parametrize("body, complaint", [
+    ('[[fault]]\nkind = "sensor_bais"\ntarget = "x_sensor"\nat_s = 0\n', r"fault\[0\]\.kind: must be one of"),
+    ('[[fault]]\nkind = "sensor_bias"\ntarget = "x_sensor"\nat_s = 0\nvalue = 1e-6\nvalu = 2\n', r"fault\[0\]\.valu: unknown key"),
+    ('[[fault]]\nkind = "drop"\ntarget = "SYNC"\nat_s = 0\n', r"fault\[0\]\.target: must be one of"),
+    ('[[fault]]\nkind = "drive_fault"\ntarget = "vcm_x1"\nat_s = 0\nduration_s = 1\n', r"fault\[0\]\.duration_s: a drive_fault lasts"),
+    ('[[fault]]\nkind = "drop"\ntarget = "XSENS_Position"\nat_s = -1\n', r"fault\[0\]\.at_s: must be a finite number >= 0"),
+    ('[[fault]]\nkind = "drop"\ntarget = "XSENS_Position"\nat_s = 0\nfraction = 1.5\n', r"fault\[0\]\.fraction: must be in"),
+])
+def test_a_bad_schedule_is_one_line_naming_the_fault_and_key(tmp_path, emulator_config, body, complaint) -> None:
+    with pytest.raises(ConfigError, match=complaint) as error:
+        _faults(tmp_path, emulator_config, body)
+    assert str(tmp_path / "faults.toml") in str(error.value) and "\n" not in str(error.value)
