@@ -45,6 +45,7 @@ from canwire.daemon import (
 from controller.bus_io import ControllerBus, CycleFeedback
 from controller.config import BusMap
 from controller.loop import ControlLoop, Outcome, Pacing, RunResult
+from controller.results import emcy_report
 from controller.rig import ControllerRig, Job, JobFailed, JobOutcome
 from controller.rigs import DEFAULT_RIG, RIGS, config_rig
 from controller.supervision import REFUSALS, JobError, State, SupervisionMap
@@ -497,7 +498,7 @@ class Daemon:
         error = FAULT_OF.get(outcome_value, JobError.JOB_FAILED)
         entry.update(passed=False, verdict=f"{outcome_value}: {reason}", state=State.FAULT.value, error=error.value,
                      outcome=outcome_value, reason=reason)
-        write_json(out / "results.json", entry)
+        write_json(out / "results.json", {**entry, **emcy_report(self.loop.emergencies)})  # a drive fault's code
         self.history.append(entry)
         log.error("job %d %s ended in %s", entry["request_counter"], entry["job"], entry["verdict"])
         self.hold_law = None

@@ -79,6 +79,13 @@ class TickedRig:
         tick = max(self.ticks_at(t_apply), self.tick)
         heapq.heappush(self._pending, (tick, next(self._sequence), drive, controlword, setpoint))
 
+    def fault_drive(self, name: str, emergency: Emergency) -> None:
+        """A drive's own fault (an injected one): its fault reaction now, and its EMCY out of
+        the next advance_to at once, not at the drive's next periodic update."""
+        drive = self.drives[name]
+        drive.fault(emergency)
+        self._emergencies.extend((name, e) for e in drive.update(self.t))
+
     def schedule_load(self, t: float, plant_input: str, change: float) -> None:
         """From rig time t on, `plant_input` carries `change` more beside its drive's output (a
         load disturbance); scheduled before the plant is integrated past t."""

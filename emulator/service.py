@@ -251,7 +251,7 @@ class EmulatorService:
         if self.faults is not None:
             for drive, emergency in self.faults.drive_faults_due(t):
                 log.warning("injected fault: drive %s faults (EMCY 0x%04x)", drive, emergency.error_code)
-                self.rig.drives[drive].fault(emergency)
+                self.rig.fault_drive(drive, emergency)
         if self.modelled_bus is not None:
             for apply_t, command in self.modelled_bus.on_sync(frame, t):
                 if command is not None:

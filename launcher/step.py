@@ -32,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--amplitude", type=float, default=0.0, help="step in m (default: the config's step_m)")
     parser.add_argument("--duration", type=float, default=0.0, help="s (default: the config's duration_s)")
     parser.add_argument("--command-delay", type=finite_non_negative, help="lockstep: emulator's command delay after SYNC, s")
+    parser.add_argument("--faults", help="the emulator plays this fault schedule (README \"Fault injection\")")
     parser.add_argument("--emulator-config", default=str(RIG_DIR / "emulator.toml"))
     parser.add_argument("--controller-config", default=str(RIG_DIR / "controller.toml"))
     parser.add_argument("-i", "--interface", default=LEAN_INTERFACE, help="default: %(default)s")
@@ -46,6 +47,8 @@ def run_one(args: argparse.Namespace, L_fx: float, out: Path) -> dict:
     emulator_args = ["--config", args.emulator_config, *common, "--results", str(out / f"emulator_{tag}.json")]
     if args.command_delay is not None:
         emulator_args += ["--command-delay", str(args.command_delay)]
+    if args.faults:
+        emulator_args += ["--faults", args.faults]
     try:
         results, _status = run_one_job(out, tag, emulator_args, args.controller_config, common,
                                        bus_arguments(args.interface, args.channel), "step", JOB_TIMEOUT_S,

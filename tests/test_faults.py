@@ -142,3 +142,33 @@ def test_a_bad_schedule_is_one_line_naming_the_fault_and_key(tmp_path, emulator_
     with pytest.raises(ConfigError, match=complaint) as error:
         _faults(tmp_path, emulator_config, body)
     assert str(tmp_path / "faults.toml") in str(error.value) and "\n" not in str(error.value)
+
+
+# ---- from pytest: the canrig_rig fixture (launcher/pytest_plugin.py, loaded by its entry point) ----
+
+
+def test_the_pytest_plugin_runs_a_job_against_a_faulted_rig(canrig_rig) -> None:
+    """What a user's own suite does: the daemons with a fault schedule, a job, the reactions."""
+    rig = canrig_rig("fine_stage", faults=[
+        {"kind": "sensor_bias", "target": "x_sensor", "at_s": 0.0, "value": 3e-6},
+        {"kind": "drive_fault", "target": "vcm_x1", "at_s": 0.6, "error_code": 0x2310}])
+    status, results = rig.job("move", target=10e-6, duration=0.4)
+    assert status.state == "done" and status.error == "none"
+    # The loop holds the biased reading at the target; the stage itself sits the bias short of it.
+    offset = results["initial_state"]["measured"]["x_m"] - results["initial_state"]["true"]["x_m"]
+    assert offset == pytest.approx(3e-6, abs=1e-9)
+    status, results = rig.job("move", target=0.0, duration=0.4)  # the drive fault comes at 0.6 s of rig time
+    assert status.error == "drive_fault"
+    assert {"drive": "f_x1", "error_code": "0x2310", "error_register": "0x03"} in results["emergencies"]
+    report = rig.stop()
+    assert [(f["kind"], f["hits"] > 0) for f in report["faults"]] == [("sensor_bias", True), ("drive_fault", True)]
+
+
+def test_the_plugin_writes_the_schedule_the_emulator_reads(tmp_path, emulator_config) -> None:
+    from launcher.pytest_plugin import schedule_toml
+
+    faults = [{"kind": "corrupt", "target": "THSENS_Angle", "at_s": 0.25, "duration_s": 0.5, "fraction": 0.5}]
+    (tmp_path / "faults.toml").write_text(schedule_toml(faults, seed=3))
+    (fault,) = load_faults(tmp_path / "faults.toml", emulator_config)
+    assert (fault.kind, fault.target, fault.at_s, fault.end_s, fault.parameters) == ("corrupt", "THSENS_Angle", 0.25, 0.75,
+                                                                                     {"fraction": 0.5})
