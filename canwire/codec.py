@@ -369,6 +369,8 @@ class BusCodec:
 
     def decode(self, frame: can.Message, raw: bool = False) -> Rx | RxError | None:
         """Signals of a valid frame, the reason a frame is rejected, or None if not ours."""
+        if frame.is_error_frame or frame.is_remote_frame:  # no producer's data: never a second producer
+            return self._reject(frame, RxError.WRONG_FRAME_TYPE)
         layout = self._rx_by_id.get((frame.arbitration_id, frame.is_extended_id))
         if layout is None:
             own = self._tx_by_id.get((frame.arbitration_id, frame.is_extended_id))
@@ -380,7 +382,7 @@ class BusCodec:
                 self.stats.ignored[self.db.get_message_by_frame_id(frame.arbitration_id).name] += 1
                 return None
             return self._reject(frame, RxError.UNKNOWN_ID)
-        if frame.is_remote_frame or frame.is_error_frame or frame.is_fd != layout.message.is_fd:
+        if frame.is_fd != layout.message.is_fd:
             return self._reject(frame, RxError.WRONG_FRAME_TYPE)
         data = frame.data  # a bytearray; read here, never kept
         if len(data) != layout.message.length:

@@ -544,6 +544,17 @@ def test_another_node_s_frame_on_an_own_transmit_id_is_a_bus_fault(db, name: str
     assert name in node.bus_fault and "second producer" in node.bus_fault
 
 
+@pytest.mark.parametrize("kind", ["error", "remote"])
+def test_an_error_or_remote_frame_on_an_own_id_is_no_second_producer(db, kind: str) -> None:
+    """An error frame (ID 0 here, the NMT command's) or a remote request on an ID this node
+    sends carries no producer's data: a wrong frame type, counted, never a bus fault."""
+    node = BusCodec(db, rx=[], tx=["NMT", "SYNC"], counter_signal=COUNTER, crc_signal=CRC, fault_limits=FaultLimits())
+    frame = (can.Message(arbitration_id=0x000, is_extended_id=False, is_error_frame=True, data=bytes(8)) if kind == "error"
+             else can.Message(arbitration_id=0x080, is_extended_id=False, is_remote_frame=True, dlc=2))
+    assert node.decode(frame) is RxError.WRONG_FRAME_TYPE
+    assert node.stats.errors == {"wrong_frame_type": 1} and node.bus_fault is None
+
+
 def test_a_tolerated_number_of_foreign_frames_is_counted_without_a_fault(db) -> None:
     node = BusCodec(db, rx=EMU_RX, tx=EMU_TX, counter_signal=COUNTER, crc_signal=CRC,
                     fault_limits=FaultLimits(foreign_frames=2))
