@@ -36,17 +36,23 @@ from emulator.drives.cia402 import Emergency
 KINDS: dict[str, tuple[str, dict[str, tuple[type, Any]]]] = {
     "drop": ("message", {"fraction": (float, 1.0)}),
     "corrupt": ("message", {"fraction": (float, 1.0)}),
+    "delay": ("message", {"delay_s": (float, None), "jitter_s": (float, 0.0)}),
+    "error_frames": ("bus", {"every_n_syncs": (int, 1)}),
     "sensor_bias": ("sensor", {"value": (float, None)}),
     "sensor_noise": ("sensor", {"std": (float, None)}),
     "sensor_stuck": ("sensor", {}),
     "lost_counts": ("sensor", {"counts": (int, None)}),
     "node_silent": ("node", {}),
+    "bus_off": ("node", {}),
     "drive_fault": ("drive", {"error_code": (int, 0x2310), "error_register": (int, 0x03)}),
     "load_disturbance": ("plant_input", {"value": (float, None)}),
 }
+TIME_GUARD_S = 1e-9
 # Faults that last: lost counts are an encoder's permanent offset, a drive fault lasts until a
-# fault reset; neither takes a duration.
+# fault reset; neither takes a duration. A node that goes bus-off comes back (CAN's recovery):
+# one that stays away is a silent node.
 WITHOUT_DURATION = ("lost_counts", "drive_fault")
+WITH_DURATION = ("bus_off",)
 
 
 @dataclass
@@ -62,7 +68,9 @@ class Fault:
     held: float | None = field(default=None, repr=False)  # sensor_stuck: the value it holds
 
     def active(self, t: float) -> bool:
-        return self.at_s <= t < self.end_s
+        """From at_s to end_s, end excluded, both taken a nanosecond early so that float round-off
+        (0.1 + 0.05 > 150 * 0.001) does not add a SYNC: a duration spans duration / period SYNCs."""
+        return self.at_s - TIME_GUARD_S <= t < self.end_s - TIME_GUARD_S
 
     def report(self) -> dict:
         end = None if self.end_s == float("inf") else self.end_s
@@ -89,6 +97,8 @@ def _fault(index: int, s: Section, config: EmulatorConfig, seed: int) -> Fault:
     at_s = s.non_negative("at_s")
     if kind in WITHOUT_DURATION and "duration_s" in s.values:
         raise s.error("duration_s", f"a {kind} lasts (it takes no duration)")
+    if kind in WITH_DURATION and "duration_s" not in s.values:
+        raise s.error("duration_s", f"a {kind} needs one (a node that stays away is node_silent)")
     end_s = at_s + s.positive("duration_s") if "duration_s" in s.values else float("inf")
     values = {}
     for name, (kind_of, default) in parameters.items():
@@ -97,6 +107,13 @@ def _fault(index: int, s: Section, config: EmulatorConfig, seed: int) -> Fault:
         raise s.error("fraction", f"must be in (0, 1], got {values['fraction']!r}")
     if "std" in values:
         s.positive("std")
+    for name in ("delay_s", "jitter_s"):
+        if name in values:
+            s.non_negative(name, 0.0)
+    if kind == "delay" and values["delay_s"] + values["jitter_s"] <= 0.0:
+        raise s.error("delay_s", "a delay needs delay_s or jitter_s above 0")
+    if "every_n_syncs" in values:
+        s.positive("every_n_syncs", int)
     if kind == "drive_fault" and not 0 < values["error_code"] <= 0xFFFF:
         raise s.error("error_code", f"must be a CiA 301 error code, 0x0001-0xffff, got {values['error_code']!r}")
     return Fault(index, kind, target, at_s, end_s, values, random.Random(seed * 1009 + index))
@@ -111,6 +128,8 @@ def _targets(config: EmulatorConfig, target_kind: str) -> tuple[str, ...]:
         return tuple(d.name for d in config.drives)
     if target_kind == "node":
         return tuple(d.name for d in config.drives) + tuple(s.name for s in config.sensors)
+    if target_kind == "bus":
+        return ("bus",)
     return tuple(d.plant_input for d in config.drives)
 
 
@@ -125,7 +144,7 @@ class FaultPlayer:
         for fault in faults:
             if fault.kind in ("drop", "corrupt"):
                 self._frame_faults.setdefault(fault.target, []).append(fault)
-            elif fault.kind == "node_silent":
+            elif fault.kind in ("node_silent", "bus_off"):
                 for message in self._messages_of_node[fault.target]:
                     self._frame_faults.setdefault(message, []).append(fault)
         self._sensor_faults = {s.name: [f for f in faults if f.target == s.name and f.kind.startswith(("sensor", "lost"))]
@@ -133,18 +152,44 @@ class FaultPlayer:
         self._counts = {s.name: config.db.get_message_by_name(s.message).get_signal_by_name(s.signal).scale
                         for s in config.sensors}
         self._drive_faults = [f for f in faults if f.kind == "drive_fault"]
+        self._delays = {f.target: f for f in faults if f.kind == "delay"}
+        self._off_drives = [f for f in faults if f.kind == "bus_off" and f.target in {d.name for d in config.drives}]
+        self._error_frames = [f for f in faults if f.kind == "error_frames"]
 
     def frame_out(self, message: str, frame: can.Message, t: float) -> can.Message | None:
         """The frame as it leaves (None: dropped, or its node silent)."""
         for fault in self._frame_faults.get(message, ()):
             if not fault.active(t):
                 continue
-            if fault.kind == "node_silent" or fault.rng.random() < fault.parameters["fraction"]:
+            if fault.kind in ("node_silent", "bus_off") or fault.rng.random() < fault.parameters["fraction"]:
                 fault.hits += 1
                 if fault.kind == "corrupt":
                     return _flip_a_bit(frame, fault.rng)
                 return None
         return frame
+
+    def delay_of(self, message: str, t: float) -> float:
+        """How long a frame of `message` sent at t is held back (0: not at all)."""
+        fault = self._delays.get(message)
+        if fault is None or not fault.active(t):
+            return 0.0
+        fault.hits += 1
+        return fault.parameters["delay_s"] + fault.rng.uniform(0.0, fault.parameters["jitter_s"])
+
+    def takes_commands(self, drive: str, t: float) -> bool:
+        """A drive's node off the bus receives nothing: its commands are lost to it."""
+        for fault in self._off_drives:
+            if fault.target == drive and fault.active(t):
+                fault.hits += 1
+                return False
+        return True
+
+    def error_frames_due(self, sync_count: int, t: float) -> int:
+        """Error frames to put on the bus after this SYNC's answers."""
+        due = [f for f in self._error_frames if f.active(t) and sync_count % f.parameters["every_n_syncs"] == 0]
+        for fault in due:
+            fault.hits += 1
+        return len(due)
 
     def sensor_value(self, sensor: str, value: float, t: float) -> float:
         """What a sensor reports of the true `value` at rig time t."""
@@ -165,7 +210,7 @@ class FaultPlayer:
 
     def drive_faults_due(self, t: float) -> list[tuple[str, Emergency]]:
         """The drives to fault at this SYNC (each fault once: a fault reset clears it for good)."""
-        due = [f for f in self._drive_faults if f.hits == 0 and t >= f.at_s]
+        due = [f for f in self._drive_faults if f.hits == 0 and f.active(t)]
         for fault in due:
             fault.hits = 1
         return [(f.target, Emergency(f.parameters["error_code"], f.parameters["error_register"])) for f in due]

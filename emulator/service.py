@@ -23,6 +23,8 @@ before the plant's time (after a late one) is sampled at the plant's time and co
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import logging
 import time
 from collections import Counter
@@ -74,6 +76,8 @@ class EmulatorService:
     ):
         self.config = config
         self.faults = FaultPlayer(faults, config) if faults else None  # injected faults (emulator/faults.py)
+        self._delayed: list[tuple[float, int, can.Message]] = []  # frames a delay fault holds: (due, order, frame)
+        self._delayed_order = itertools.count()
         self.bus = bus
         self.pacing = pacing
         self.clock = clock
@@ -158,6 +162,8 @@ class EmulatorService:
                     self.handle(frame)
                 if self.pacing is Pacing.REALTIME:
                     self._advance(self._wall_t())
+                    if self._delayed:
+                        self._send_delayed_frames()
                 self._advance(self._safe_horizon())
                 self._heartbeat_if_due()
                 quiet.collect_if_due()
@@ -249,6 +255,7 @@ class EmulatorService:
         self.timing.ticks_at_sync += max(self.rig.ticks_at(t) - self.rig.tick, 0)
         self._apply_held_commands(t)
         if self.faults is not None:
+            self._send_delayed_frames()
             for drive, emergency in self.faults.drive_faults_due(t):
                 log.warning("injected fault: drive %s faults (EMCY 0x%04x)", drive, emergency.error_code)
                 self.rig.fault_drive(drive, emergency)
@@ -258,6 +265,9 @@ class EmulatorService:
                     self.rig.schedule_command(apply_t, *command)
         self._advance(t)
         self._publish(self.rig.sample(), received)
+        if self.faults is not None:
+            for _ in range(self.faults.error_frames_due(self.sync_count, t)):
+                self._put_on_bus(can.Message(arbitration_id=0, is_error_frame=True, is_extended_id=False, data=bytes(8)))
 
     def _note_realtime_sync(self, t: float) -> None:
         period = self.config.period_s
@@ -270,6 +280,8 @@ class EmulatorService:
         if not self.nodes.exchanges_pdos(drive.heartbeat_message):
             self.commands_not_operational += 1  # CiA 301: a node takes PDOs only when operational
             return
+        if self.faults is not None and not self.faults.takes_commands(drive.name, self._fault_clock()):
+            return  # its node is off the bus (an injected bus-off)
         command = (drive.name, int(rx.signals[drive.controlword_signal]), rx.signals[drive.setpoint_signal])
         self._commanded_since_sync.add(drive.name)
         if self.modelled_bus is not None:
@@ -404,14 +416,34 @@ class EmulatorService:
 
     def _transmit(self, frame: can.Message) -> None:
         if self.faults is not None:
-            frame = self.faults.frame_out(self.codec.name_of(frame), frame, self.rig.t)
+            now = self._fault_clock()
+            name = self.codec.name_of(frame)
+            frame = self.faults.frame_out(name, frame, now)
             if frame is None:
                 return
+            delay = self.faults.delay_of(name, now)
+            if delay > 0.0:
+                heapq.heappush(self._delayed, (now + delay, next(self._delayed_order), frame))
+                return
+        self._put_on_bus(frame)
+
+    def _put_on_bus(self, frame: can.Message) -> None:
         try:
             self.bus.send(frame)
         except can.CanError as exc:  # a full queue or a bus-off: count, keep running
             self.codec.stats.errors["tx_failed"] += 1
             log.warning("send of 0x%x failed: %s", frame.arbitration_id, exc)
+
+    def _fault_clock(self) -> float:
+        """The time a frame fault goes by: lockstep, the last SYNC's (a held frame goes out at
+        the first SYNC at or after its time); realtime, the wall clock's rig time."""
+        return (self._last_sync_t or 0.0) if self.pacing is Pacing.LOCKSTEP else self._wall_t()
+
+    def _send_delayed_frames(self) -> None:
+        """The frames a delay fault held whose time has come, in the order of their times."""
+        now = self._fault_clock()
+        while self._delayed and self._delayed[0][0] <= now:
+            self._put_on_bus(heapq.heappop(self._delayed)[2])
 
     def _send_emcy(self, message: str, emergency: Emergency) -> None:
         """EMCY: error code and register; the manufacturer-specific bytes stay zero."""
@@ -494,14 +526,17 @@ class EmulatorService:
         if self.pacing is not Pacing.REALTIME:
             polling = self.busy_poll_s > 0 and self.clock() - self._last_frame_at < self.busy_poll_s
             return 0.0 if polling else 0.05
+        timeout = self.config.period_s  # wake at least once a period: the watchdog and heartbeats run
         if self.busy_poll_s > 0 and self._last_sync_wall is not None:
             now = self._wall_t()
             awaiting_commands = not self._every_sync_drives <= self._commanded_since_sync
             if awaiting_commands and now - self._last_sync_wall < self.busy_poll_s:
                 return 0.0  # the commands follow the answers within the controller's compute
             until_poll = self._last_sync_wall + self.config.period_s - self.busy_poll_s - now
-            return min(max(until_poll, 0.0), self.config.period_s)
-        return self.config.period_s  # wake at least once a period: the watchdog and heartbeats run
+            timeout = min(max(until_poll, 0.0), self.config.period_s)
+        if self._delayed:  # a frame a delay fault holds is due
+            timeout = min(timeout, max(self._delayed[0][0] - self._wall_t(), 0.0))
+        return timeout
 
     def _note_loop_gap(self, asked_s: float) -> None:
         """Realtime: how long this process went without running its loop beyond the wait it

@@ -130,6 +130,51 @@ def test_a_load_disturbance_pushes_the_stage_and_the_loop_takes_it_back(make_rig
     assert abs(push[-1]) < 0.2 * np.max(np.abs(push))  # the PID's integral takes the stage back
 
 
+def test_a_delayed_message_reaches_the_loop_periods_late(make_rig, tmp_path, emulator_config, controller_config) -> None:
+    """1.5 ms on x's frames: in lockstep each goes out at the first SYNC at or after its time,
+    two periods on. The first two cycles of the fault go without x; then each cycle's reading
+    is two periods old (its counter in sequence: nothing on the bus tells). At the end the
+    first fresh frame overtakes the last held one: E2E sees a skip (the fresh one, rejected)
+    and then a stale counter (the held one, rejected), and the loop is current again."""
+    run, trace, t, faults, rig = _run(make_rig, tmp_path, emulator_config,
+                                      '[[fault]]\nkind = "delay"\ntarget = "XSENS_Position"\nat_s = 0.1\n'
+                                      'duration_s = 0.05\ndelay_s = 0.0015\n',
+                                      _with_timing(controller_config, lockstep_feedback_timeout_s=0.2))
+    assert run.outcome is Outcome.COMPLETED and faults[0]["hits"] == 50
+    assert run.timing.incomplete_feedback == 2
+    assert rig.controller_bus.codec.stats.errors == {"skipped_counter": 1, "stale_counter": 1}
+    measured, true = trace["measured"]["x_m"], trace["true"]["x_m"]
+    late = np.flatnonzero((t >= START_S + 2 * PERIOD - 1e-9) & (t < START_S + 0.05 - 1e-9))
+    assert len(late) == 48 and np.all(np.abs(measured[late] - true[late - 2]) < 1e-9)
+    current = np.flatnonzero(t >= START_S + 0.05 + PERIOD - 1e-9)
+    assert np.all(np.abs(measured[current] - true[current]) < 1e-9)
+
+
+def test_a_drive_off_the_bus_neither_answers_nor_takes_commands(make_rig, tmp_path, emulator_config,
+                                                              controller_config) -> None:
+    """Bus-off for 10 ms: the drive's answers are lost (10 cycles without them, then one
+    more: its next counter has skipped), so are the commands sent to it meanwhile; it comes
+    back on its own and the run completes. (Its heartbeats are lost too, while each of those
+    cycles waits out the lockstep timeout on the wall clock: the consumer time is longer here.)"""
+    run, _trace, _t, faults, rig = _run(make_rig, tmp_path, emulator_config,
+                                        '[[fault]]\nkind = "bus_off"\ntarget = "vcm_x1"\nat_s = 0.1\nduration_s = 0.01\n',
+                                        _with_timing(controller_config, lockstep_feedback_timeout_s=0.2,
+                                                     heartbeat_consumer_s=10.0))
+    assert run.outcome is Outcome.COMPLETED
+    # One skip on its answers, one on its heartbeats (the wait spans seconds of the wall clock).
+    assert run.timing.incomplete_feedback == 11 and rig.controller_bus.codec.stats.errors == {"skipped_counter": 2}
+    assert faults[0]["hits"] >= 10 + 10  # 10 answers lost and 10 commands not taken, and heartbeats
+
+
+def test_error_frames_are_counted_and_are_no_bus_fault(make_rig, tmp_path, emulator_config) -> None:
+    run, _trace, _t, faults, rig = _run(make_rig, tmp_path, emulator_config,
+                                        '[[fault]]\nkind = "error_frames"\ntarget = "bus"\nat_s = 0.1\n'
+                                        'duration_s = 0.05\nevery_n_syncs = 5\n')
+    assert run.outcome is Outcome.COMPLETED and faults[0]["hits"] == 10
+    assert rig.controller_bus.codec.stats.errors == {"wrong_frame_type": 10}
+    assert rig.controller_bus.codec.bus_fault is None
+
+
 @pytest.mark.parametrize("body, complaint", [
     ('[[fault]]\nkind = "sensor_bais"\ntarget = "x_sensor"\nat_s = 0\n', r"fault\[0\]\.kind: must be one of"),
     ('[[fault]]\nkind = "sensor_bias"\ntarget = "x_sensor"\nat_s = 0\nvalue = 1e-6\nvalu = 2\n', r"fault\[0\]\.valu: unknown key"),
@@ -137,6 +182,8 @@ def test_a_load_disturbance_pushes_the_stage_and_the_loop_takes_it_back(make_rig
     ('[[fault]]\nkind = "drive_fault"\ntarget = "vcm_x1"\nat_s = 0\nduration_s = 1\n', r"fault\[0\]\.duration_s: a drive_fault lasts"),
     ('[[fault]]\nkind = "drop"\ntarget = "XSENS_Position"\nat_s = -1\n', r"fault\[0\]\.at_s: must be a finite number >= 0"),
     ('[[fault]]\nkind = "drop"\ntarget = "XSENS_Position"\nat_s = 0\nfraction = 1.5\n', r"fault\[0\]\.fraction: must be in"),
+    ('[[fault]]\nkind = "bus_off"\ntarget = "vcm_x1"\nat_s = 0\n', r"fault\[0\]\.duration_s: a bus_off needs one"),
+    ('[[fault]]\nkind = "delay"\ntarget = "XSENS_Position"\nat_s = 0\ndelay_s = 0.0\n', r"fault\[0\]\.delay_s: a delay needs"),
 ])
 def test_a_bad_schedule_is_one_line_naming_the_fault_and_key(tmp_path, emulator_config, body, complaint) -> None:
     with pytest.raises(ConfigError, match=complaint) as error:
