@@ -267,7 +267,14 @@ class ControllerBus:
             role, name = self._heartbeat_roles[frame.arbitration_id]
             state = self.config.db.get_message_by_name(name).decode(bytes(frame.data), decode_choices=False)
             if int(state[self.config.nmt_state_signal]) == NMT_BOOT_UP:
-                self.boot_ups.add(role)
+                self._booted(role)
+
+    def _booted(self, role: str) -> None:
+        """A drive announced its boot-up: its alive counters started again, so what came before
+        (a frame of its last life still under way when it reset) no longer counts."""
+        self.boot_ups.add(role)
+        d = self.config.drives[role]
+        self.codec.restart(rx=[d.feedback_message, d.emcy_message, d.heartbeat_message])
 
     # ---- routing -------------------------------------------------------------------
 
@@ -302,6 +309,6 @@ class ControllerBus:
             self.heartbeats[role] = int(rx.signals[self.config.nmt_state_signal])
             self.heartbeat_consumer.heard(role)
             if self.heartbeats[role] == NMT_BOOT_UP:
-                self.boot_ups.add(role)
+                self._booted(role)
 
         return handle
