@@ -31,6 +31,7 @@ import can
 from canwire.config import Section, load_toml
 from emulator.config import EmulatorConfig
 from emulator.drives.cia402 import Emergency
+from emulator.rigs import RIGS
 
 # kind -> (what `target` names, {parameter: (type, default or None if required)})
 KINDS: dict[str, tuple[str, dict[str, tuple[type, Any]]]] = {
@@ -46,6 +47,7 @@ KINDS: dict[str, tuple[str, dict[str, tuple[type, Any]]]] = {
     "bus_off": ("node", {}),
     "drive_fault": ("drive", {"error_code": (int, 0x2310), "error_register": (int, 0x03)}),
     "load_disturbance": ("plant_input", {"value": (float, None)}),
+    "parameter_change": ("parameter", {"value": (float, None)}),
 }
 TIME_GUARD_S = 1e-9
 # Faults that last: lost counts are an encoder's permanent offset, a drive fault lasts until a
@@ -130,6 +132,8 @@ def _targets(config: EmulatorConfig, target_kind: str) -> tuple[str, ...]:
         return tuple(d.name for d in config.drives) + tuple(s.name for s in config.sensors)
     if target_kind == "bus":
         return ("bus",)
+    if target_kind == "parameter":  # the plant parameters the rig can change mid-run
+        return RIGS[config.rig].rig_class.CHANGEABLE_PARAMETERS
     return tuple(d.plant_input for d in config.drives)
 
 
@@ -214,6 +218,17 @@ class FaultPlayer:
         for fault in due:
             fault.hits = 1
         return [(f.target, Emergency(f.parameters["error_code"], f.parameters["error_register"])) for f in due]
+
+    def parameter_changes(self, initial: Any) -> list[tuple[float, str, float]]:
+        """(rig time, parameter, value): each parameter change's start, and its end back to the
+        value of `initial` (the rig's own parameters) where it has a duration."""
+        edges = []
+        for fault in self.faults:
+            if fault.kind == "parameter_change":
+                edges.append((fault.at_s, fault.target, fault.parameters["value"]))
+                if fault.end_s != float("inf"):
+                    edges.append((fault.end_s, fault.target, getattr(initial, fault.target)))
+        return edges
 
     def disturbances(self) -> list[tuple[float, str, float]]:
         """(rig time, plant input, change of its load): each load disturbance's start and end."""

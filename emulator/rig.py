@@ -46,10 +46,18 @@ class TickedRig:
         # A load on a plant input beside its drive's output (fault injection), changed on ticks
         # like a command: (tick, seq, input, change), and what each input carries now.
         self._load_changes: list[tuple[int, int, str, float]] = []
+        self._parameter_changes: list[tuple[int, int, str, float]] = []  # (tick, seq, name, new value)
         self._load = {d.plant_input: 0.0 for d in config.drives}
         self._update_drives()  # power-up: NOT_READY_TO_SWITCH_ON -> SWITCH_ON_DISABLED
 
     # ---- what a rig class provides -------------------------------------------------------
+
+    # The plant parameters a fault may change mid-run (emulator/faults.py): none unless the rig says.
+    CHANGEABLE_PARAMETERS: tuple[str, ...] = ()
+
+    def _set_parameter(self, name: str, value: float) -> None:
+        """From this tick on the plant has `name` = value (one of CHANGEABLE_PARAMETERS)."""
+        raise NotImplementedError
 
     def _integrate(self, n_ticks: int, inputs: dict[str, float]) -> None:
         """Advance the plant n_ticks ticks with the plant inputs held."""
@@ -92,14 +100,20 @@ class TickedRig:
         tick = max(self.ticks_at(t), self.tick)
         heapq.heappush(self._load_changes, (tick, next(self._sequence), plant_input, change))
 
+    def schedule_parameter(self, t: float, name: str, value: float) -> None:
+        """From rig time t on, the plant's parameter `name` is `value` (a fault: a load picked
+        up, a spring that weakens); scheduled before the plant is integrated past t."""
+        tick = max(self.ticks_at(t), self.tick)
+        heapq.heappush(self._parameter_changes, (tick, next(self._sequence), name, value))
+
     def advance_to(self, t: float) -> list[tuple[str, Emergency]]:
         """Integrate up to time t, applying due commands; returns the emergencies raised."""
         target = max(self.ticks_at(t), self.tick)
         while self.tick < target:
             self._apply_due_commands()
             next_check = (self.tick // self._watchdog_ticks + 1) * self._watchdog_ticks
-            next_event = min(self._pending[0][0] if self._pending else target,
-                             self._load_changes[0][0] if self._load_changes else target)
+            next_event = min(queue[0][0] if queue else target
+                             for queue in (self._pending, self._load_changes, self._parameter_changes))
             stop = min(target, next_check, max(next_event, self.tick + 1))
             self._integrate(stop - self.tick, self._inputs())
             self.tick = stop
@@ -127,6 +141,9 @@ class TickedRig:
         while self._load_changes and self._load_changes[0][0] <= self.tick:
             _, _, plant_input, change = heapq.heappop(self._load_changes)
             self._load[plant_input] += change
+        while self._parameter_changes and self._parameter_changes[0][0] <= self.tick:
+            _, _, name, value = heapq.heappop(self._parameter_changes)
+            self._set_parameter(name, value)
 
     def _update_drives(self) -> None:
         for name, drive in self.drives.items():

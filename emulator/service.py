@@ -127,6 +127,8 @@ class EmulatorService:
             self.faults.restart()
             for t, plant_input, change in self.faults.disturbances():
                 self.rig.schedule_load(t, plant_input, change)
+            for t, name, value in self.faults.parameter_changes(getattr(config.plant, "params", None)):
+                self.rig.schedule_parameter(t, name, value)
         self.codec.restart(tx=config.tx_messages(), rx=config.rx_messages())
         self.modelled_bus = (LockstepBus(config.bus, config.period_s, config.controller_compute_s, deferred=self._model_deferred)
                              if pacing is Pacing.LOCKSTEP else None)
@@ -142,6 +144,7 @@ class EmulatorService:
         self._held_commands: dict[str, tuple[str, int, float]] = {}  # drive -> its latest command
         self._commanded_since_sync: set[str] = set()
         self._integrate_ahead_ok = False  # realtime: the last SYNC came on time
+        self._delayed.clear()  # frames a delay fault held are lost with the power
         self.power_ups.append({"cause": cause, "at_s": self._t0 - self._started_at,
                                "plant_state": self.rig.sample().values})
 

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import TYPE_CHECKING
 
 from emulator.physics.integrator import TwoDofExponentialIntegrator
 from emulator.rig import TickedRig
-from emulator.rigs.fine_stage.physics import FineStagePlant
+from emulator.rigs.fine_stage.physics import FineStagePhysicsParams, FineStagePlant
 
 if TYPE_CHECKING:  # emulator.config finds rigs through the registry
     from emulator.config import EmulatorConfig
@@ -16,13 +17,22 @@ QUANTITIES = ("x_m", "theta_y")  # what the sensors can report
 
 
 class FineStageRig(TickedRig):
+    CHANGEABLE_PARAMETERS = tuple(f.name for f in dataclasses.fields(FineStagePhysicsParams))
+
     def __init__(self, config: EmulatorConfig):
         super().__init__(config)
-        self.plant = FineStagePlant(config.plant.params, config.plant.actuator_heights)
+        self._build(config.plant.params, config.plant.actuator_heights)
+        self.state: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)  # x_g1, theta_y, dx_g1, dtheta_y
+
+    def _build(self, params: FineStagePhysicsParams, heights: tuple[float, float]) -> None:
+        self.plant = FineStagePlant(params, heights)
         A, _ = self.plant.linearised()
         # ETD2RK around the linearisation, on floats (the plant's 4 states are too few for numpy).
         self.integrator = TwoDofExponentialIntegrator(A, self.plant.accelerations_at, self.tick_s)
-        self.state: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)  # x_g1, theta_y, dx_g1, dtheta_y
+
+    def _set_parameter(self, name: str, value: float) -> None:
+        """Table 1 with one value changed, from this tick on; the state goes on as it was."""
+        self._build(dataclasses.replace(self.plant.params, **{name: value}), self.plant.actuation_heights)
 
     def _integrate(self, n_ticks: int, inputs: dict[str, float]) -> None:
         u = [inputs[name] for name in INPUTS]
