@@ -95,7 +95,10 @@ def _fault(index: int, s: Section, config: EmulatorConfig, seed: int) -> Fault:
     kind = s.choice("kind", tuple(KINDS))
     target_kind, parameters = KINDS[kind]
     s.only("kind", "target", "at_s", "duration_s", *parameters)
-    target = s.choice("target", _targets(config, target_kind))
+    targets = _targets(config, target_kind)
+    if not targets:
+        raise s.error("kind", f"{config.rig}'s emulator has nothing a {kind} can act on")
+    target = s.choice("target", targets)
     at_s = s.non_negative("at_s")
     if kind in WITHOUT_DURATION and "duration_s" in s.values:
         raise s.error("duration_s", f"a {kind} lasts (it takes no duration)")
@@ -116,6 +119,11 @@ def _fault(index: int, s: Section, config: EmulatorConfig, seed: int) -> Fault:
         raise s.error("delay_s", "a delay needs delay_s or jitter_s above 0")
     if "every_n_syncs" in values:
         s.positive("every_n_syncs", int)
+    if kind == "parameter_change":
+        try:
+            RIGS[config.rig].rig_class.check_parameter(config, target, values["value"])
+        except ValueError as exc:
+            raise s.error("value", str(exc)) from None
     if kind == "drive_fault" and not 0 < values["error_code"] <= 0xFFFF:
         raise s.error("error_code", f"must be a CiA 301 error code, 0x0001-0xffff, got {values['error_code']!r}")
     return Fault(index, kind, target, at_s, end_s, values, random.Random(seed * 1009 + index))
@@ -219,15 +227,15 @@ class FaultPlayer:
             fault.hits = 1
         return [(f.target, Emergency(f.parameters["error_code"], f.parameters["error_register"])) for f in due]
 
-    def parameter_changes(self, initial: Any) -> list[tuple[float, str, float]]:
-        """(rig time, parameter, value): each parameter change's start, and its end back to the
-        value of `initial` (the rig's own parameters) where it has a duration."""
-        edges = []
+    def parameter_changes(self) -> list[tuple[float, str, float | None]]:
+        """(rig time, parameter, value): each parameter change's start, and where it has a
+        duration its end (value None: back to the rig's own)."""
+        edges: list[tuple[float, str, float | None]] = []
         for fault in self.faults:
             if fault.kind == "parameter_change":
                 edges.append((fault.at_s, fault.target, fault.parameters["value"]))
                 if fault.end_s != float("inf"):
-                    edges.append((fault.end_s, fault.target, getattr(initial, fault.target)))
+                    edges.append((fault.end_s, fault.target, None))
         return edges
 
     def disturbances(self) -> list[tuple[float, str, float]]:

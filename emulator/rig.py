@@ -59,6 +59,15 @@ class TickedRig:
         """From this tick on the plant has `name` = value (one of CHANGEABLE_PARAMETERS)."""
         raise NotImplementedError
 
+    def parameter(self, name: str) -> float:
+        """The plant parameter's value now (one of CHANGEABLE_PARAMETERS)."""
+        raise NotImplementedError
+
+    @classmethod
+    def check_parameter(cls, config: EmulatorConfig, name: str, value: float) -> None:
+        """ValueError if the plant cannot have `name` = value (a fault's change, checked at start)."""
+        raise ValueError(f"this rig's plant takes no parameter change ({name})")
+
     def _integrate(self, n_ticks: int, inputs: dict[str, float]) -> None:
         """Advance the plant n_ticks ticks with the plant inputs held."""
         raise NotImplementedError

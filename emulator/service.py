@@ -127,8 +127,8 @@ class EmulatorService:
             self.faults.restart()
             for t, plant_input, change in self.faults.disturbances():
                 self.rig.schedule_load(t, plant_input, change)
-            for t, name, value in self.faults.parameter_changes(getattr(config.plant, "params", None)):
-                self.rig.schedule_parameter(t, name, value)
+            for t, name, value in self.faults.parameter_changes():
+                self.rig.schedule_parameter(t, name, self.rig.parameter(name) if value is None else value)
         self.codec.restart(tx=config.tx_messages(), rx=config.rx_messages())
         self.modelled_bus = (LockstepBus(config.bus, config.period_s, config.controller_compute_s, deferred=self._model_deferred)
                              if pacing is Pacing.LOCKSTEP else None)

@@ -175,6 +175,19 @@ def test_error_frames_are_counted_and_are_no_bus_fault(make_rig, tmp_path, emula
     assert rig.controller_bus.codec.bus_fault is None
 
 
+def test_a_plant_parameter_change_mid_run_changes_the_motion_from_its_tick(make_rig, tmp_path, emulator_config) -> None:
+    """The fine stage's x spring K_x1 ten times softer from 0.1 s to 0.2 s: the run is the
+    undisturbed one, bit for bit, until then, and another one after (the loop holds x, the
+    softer spring changes what its forces do); Table 1 comes back at 0.2 s."""
+    body = '[[fault]]\nkind = "parameter_change"\ntarget = "K_x1"\nat_s = 0.1\nduration_s = 0.1\nvalue = 1100.0\n'
+    run, trace, t, faults, rig = _run(make_rig, tmp_path, emulator_config, body)
+    assert run.outcome is Outcome.COMPLETED
+    without = _run(make_rig, tmp_path, emulator_config, "")[1]
+    change = trace["true"]["x_m"] - without["true"]["x_m"]
+    assert np.all(change[t <= START_S] == 0.0) and np.max(np.abs(change[t > START_S])) > 1e-9
+    assert rig.service.rig.parameter("K_x1") == emulator_config.plant.params.K_x1  # back after the window
+
+
 @pytest.mark.parametrize("body, complaint", [
     ('[[fault]]\nkind = "sensor_bais"\ntarget = "x_sensor"\nat_s = 0\n', r"fault\[0\]\.kind: must be one of"),
     ('[[fault]]\nkind = "sensor_bias"\ntarget = "x_sensor"\nat_s = 0\nvalue = 1e-6\nvalu = 2\n', r"fault\[0\]\.valu: unknown key"),
@@ -183,6 +196,8 @@ def test_error_frames_are_counted_and_are_no_bus_fault(make_rig, tmp_path, emula
     ('[[fault]]\nkind = "drop"\ntarget = "XSENS_Position"\nat_s = -1\n', r"fault\[0\]\.at_s: must be a finite number >= 0"),
     ('[[fault]]\nkind = "drop"\ntarget = "XSENS_Position"\nat_s = 0\nfraction = 1.5\n', r"fault\[0\]\.fraction: must be in"),
     ('[[fault]]\nkind = "bus_off"\ntarget = "vcm_x1"\nat_s = 0\n', r"fault\[0\]\.duration_s: a bus_off needs one"),
+    ('[[fault]]\nkind = "parameter_change"\ntarget = "M_x2"\nat_s = 0\nvalue = -1.0\n', r"fault\[0\]\.value: M_x2 must be positive"),
+    ('[[fault]]\nkind = "parameter_change"\ntarget = "mass"\nat_s = 0\nvalue = 1.0\n', r"fault\[0\]\.target: must be one of M_x1"),
     ('[[fault]]\nkind = "delay"\ntarget = "XSENS_Position"\nat_s = 0\ndelay_s = 0.0\n', r"fault\[0\]\.delay_s: a delay needs"),
 ])
 def test_a_bad_schedule_is_one_line_naming_the_fault_and_key(tmp_path, emulator_config, body, complaint) -> None:
@@ -219,3 +234,11 @@ def test_the_plugin_writes_the_schedule_the_emulator_reads(tmp_path, emulator_co
     (fault,) = load_faults(tmp_path / "faults.toml", emulator_config)
     assert (fault.kind, fault.target, fault.at_s, fault.end_s, fault.parameters) == ("corrupt", "THSENS_Angle", 0.25, 0.75,
                                                                                      {"fraction": 0.5})
+
+
+def test_a_rig_without_changeable_parameters_refuses_a_parameter_change(tmp_path) -> None:
+    from emulator.config import load_emulator_config
+
+    xy = load_emulator_config(Path(__file__).resolve().parent.parent / "rigs" / "xy_table" / "emulator.toml")
+    with pytest.raises(ConfigError, match=r"fault\[0\]\.kind: xy_table's emulator has nothing a parameter_change can act on"):
+        _faults(tmp_path, xy, '[[fault]]\nkind = "parameter_change"\ntarget = "K"\nat_s = 0\nvalue = 1.0\n')

@@ -17,12 +17,16 @@ class FineStageSetup:
 
 
 def _physical(values) -> FineStagePhysicsParams:
-    """Table 1, refused where no physical plant has it (a mass that is not positive, a negative
-    spring or viscosity, a NaN): it would integrate to nonsense."""
     params = FineStagePhysicsParams.from_mapping(values)
+    check_table_1(params)
+    return params
+
+
+def check_table_1(params: FineStagePhysicsParams) -> None:
+    """Table 1, refused where no physical plant has it (a mass that is not positive, a negative
+    spring or viscosity, a NaN): it would integrate to nonsense. Also a fault's change of it."""
     check_physical(params, positive=("M_x1", "M_x2", "J_thy", "g"), non_negative=("C_x1", "K_x1", "C_thy", "K_thy"),
                    finite=("L_m", "L_g2"))
-    return params
 
 
 def load_fine_stage_setup(top: Section) -> FineStageSetup:

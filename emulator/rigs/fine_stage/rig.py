@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 
 from emulator.physics.integrator import TwoDofExponentialIntegrator
 from emulator.rig import TickedRig
+from emulator.rigs.fine_stage.config import check_table_1
 from emulator.rigs.fine_stage.physics import FineStagePhysicsParams, FineStagePlant
 
 if TYPE_CHECKING:  # emulator.config finds rigs through the registry
@@ -33,6 +34,13 @@ class FineStageRig(TickedRig):
     def _set_parameter(self, name: str, value: float) -> None:
         """Table 1 with one value changed, from this tick on; the state goes on as it was."""
         self._build(dataclasses.replace(self.plant.params, **{name: value}), self.plant.actuation_heights)
+
+    def parameter(self, name: str) -> float:
+        return getattr(self.plant.params, name)
+
+    @classmethod
+    def check_parameter(cls, config: EmulatorConfig, name: str, value: float) -> None:
+        check_table_1(dataclasses.replace(config.plant.params, **{name: value}))
 
     def _integrate(self, n_ticks: int, inputs: dict[str, float]) -> None:
         u = [inputs[name] for name in INPUTS]
