@@ -43,10 +43,10 @@ class TickedRig:
         self._pending: list[tuple[int, int, str, int, float]] = []  # (tick, seq, drive, cw, setpoint)
         self._sequence = itertools.count()
         self._emergencies: list[tuple[str, Emergency]] = []
-        # A load on a plant input beside its drive's output (fault injection), changed on ticks
-        # like a command: (tick, seq, input, change), and what each input carries now.
-        self._load_changes: list[tuple[int, int, str, float]] = []
-        self._parameter_changes: list[tuple[int, int, str, float]] = []  # (tick, seq, name, new value)
+        # Injected faults on the plant, on ticks like commands: (tick, seq, kind, name, value), a
+        # load on a plant input beside its drive's output ("load": a change of it) or a plant
+        # parameter ("parameter": its new value); and the load each input carries now.
+        self._plant_events: list[tuple[int, int, str, str, float]] = []
         self._load = {d.plant_input: 0.0 for d in config.drives}
         self._update_drives()  # power-up: NOT_READY_TO_SWITCH_ON -> SWITCH_ON_DISABLED
 
@@ -107,13 +107,13 @@ class TickedRig:
         """From rig time t on, `plant_input` carries `change` more beside its drive's output (a
         load disturbance); scheduled before the plant is integrated past t."""
         tick = max(self.ticks_at(t), self.tick)
-        heapq.heappush(self._load_changes, (tick, next(self._sequence), plant_input, change))
+        heapq.heappush(self._plant_events, (tick, next(self._sequence), "load", plant_input, change))
 
     def schedule_parameter(self, t: float, name: str, value: float) -> None:
         """From rig time t on, the plant's parameter `name` is `value` (a fault: a load picked
         up, a spring that weakens); scheduled before the plant is integrated past t."""
         tick = max(self.ticks_at(t), self.tick)
-        heapq.heappush(self._parameter_changes, (tick, next(self._sequence), name, value))
+        heapq.heappush(self._plant_events, (tick, next(self._sequence), "parameter", name, value))
 
     def advance_to(self, t: float) -> list[tuple[str, Emergency]]:
         """Integrate up to time t, applying due commands; returns the emergencies raised."""
@@ -121,8 +121,8 @@ class TickedRig:
         while self.tick < target:
             self._apply_due_commands()
             next_check = (self.tick // self._watchdog_ticks + 1) * self._watchdog_ticks
-            next_event = min(queue[0][0] if queue else target
-                             for queue in (self._pending, self._load_changes, self._parameter_changes))
+            next_event = min(self._pending[0][0] if self._pending else target,
+                             self._plant_events[0][0] if self._plant_events else target)
             stop = min(target, next_check, max(next_event, self.tick + 1))
             self._integrate(stop - self.tick, self._inputs())
             self.tick = stop
@@ -147,12 +147,12 @@ class TickedRig:
         while self._pending and self._pending[0][0] <= self.tick:
             _, _, drive, controlword, setpoint = heapq.heappop(self._pending)
             self.drives[drive].on_command(self.t, controlword, setpoint)
-        while self._load_changes and self._load_changes[0][0] <= self.tick:
-            _, _, plant_input, change = heapq.heappop(self._load_changes)
-            self._load[plant_input] += change
-        while self._parameter_changes and self._parameter_changes[0][0] <= self.tick:
-            _, _, name, value = heapq.heappop(self._parameter_changes)
-            self._set_parameter(name, value)
+        while self._plant_events and self._plant_events[0][0] <= self.tick:
+            _, _, kind, name, value = heapq.heappop(self._plant_events)
+            if kind == "load":
+                self._load[name] += value
+            else:
+                self._set_parameter(name, value)
 
     def _update_drives(self) -> None:
         for name, drive in self.drives.items():
