@@ -423,15 +423,12 @@ class Daemon:
         self.hold_law = outcome.hold
         lost_after: Outcome | None = None  # the hold lost while the report was written
         if outcome.report is not None:
-            if self.pacing is Pacing.REALTIME:
-                report, lost_after = self._report_while_holding(entry, outcome, out)
-                if report is None:
-                    return
-                outcome.passed, outcome.verdict = report["passed"], report["verdict"]
-            else:
-                outcome.passed, outcome.verdict, outcome.results = outcome.report()
+            report, lost_after = self._report_while_holding(entry, outcome, out)
+            if report is None:
+                return
+            outcome.passed, outcome.verdict = report["passed"], report["verdict"]
         entry.update(passed=outcome.passed, verdict=outcome.verdict, state=State.DONE.value)
-        if not (outcome.report is not None and self.pacing is Pacing.REALTIME):
+        if outcome.report is None:
             write_json(out / "results.json", {**outcome.results, **entry})
         self.history.append(entry)
         log.info("job %d %s done: %s", entry["request_counter"], entry["job"], outcome.verdict)
@@ -451,7 +448,10 @@ class Daemon:
         the bus) while this process holds the rig: the child's {"passed", "verdict"} (None if it
         failed), and why the hold was lost meanwhile, if it was. A hold lost after the job's last
         cycle does not undo the job: its cycles and results are complete; the drives are shut
-        down at once, the report is still awaited, and the daemon's fault follows the job's end."""
+        down at once, the report is still awaited, and the daemon's fault follows the job's end.
+        Realtime holds with SYNC; lockstep without (time stands still), but it reads the bus and
+        sends its status and heartbeat meanwhile: a long report neither overflows its socket
+        with the nodes' heartbeats nor silences its own, which the drives consume."""
         read_end, write_end = os.pipe()
         pid = os.fork()
         if pid == 0:  # the child
@@ -478,7 +478,12 @@ class Daemon:
                     status.append(code)
             return not status and not self.stop()
 
-        lost, reason = self._hold(child_running)
+        if self.pacing is Pacing.REALTIME:
+            lost, reason = self._hold(child_running)
+        else:
+            silent = self._wait(until=lambda: not child_running(), watch_heartbeats=True)
+            lost, reason = ((Outcome.FEEDBACK_LOST, f"no heartbeat from {', '.join(silent)} within the consumer time")
+                            if silent else (None, ""))
         if lost is not None:
             log.error("%s while job %d's report was written: %s", lost.value, entry["request_counter"], reason)
             self.loop.shut_down(lost)
