@@ -52,6 +52,11 @@ class RxError(enum.Enum):
     FOREIGN_ON_OWN_ID = "foreign_on_own_id"
 
 
+# The rejects of a frame whose CRC and ranges held (the sequence is checked last): a restarted
+# sender's, whose content can still be read.
+COUNTER_ERRORS = (RxError.REPEATED_COUNTER, RxError.STALE_COUNTER, RxError.SKIPPED_COUNTER)
+
+
 @dataclass(slots=True)
 class Rx:
     """A frame that passed every check: its message name and signals in DBC units.

@@ -54,6 +54,9 @@ class NmtMap:
     message: str
     command_signal: str
     node_signal: str
+    # The NMT master's heartbeat the nodes consume (None: they do not), and their consumer time
+    master_heartbeat: str | None = None
+    master_consumer_s: float = 0.0
 
 
 def load_nmt(top: Section, db: cantools.database.can.Database, *extra_keys: str) -> NmtMap | None:
@@ -63,7 +66,14 @@ def load_nmt(top: Section, db: cantools.database.can.Database, *extra_keys: str)
     if "nmt" not in top.values:
         return None
     s = top.section("nmt").only("message", "command_signal", "node_signal", *extra_keys)
-    nmt = NmtMap(s.get("message", str), s.get("command_signal", str), s.get("node_signal", str))
+    master = s.get("master_heartbeat", str, "") or None if "master_heartbeat" in extra_keys else None
+    consumer_s = s.positive("master_consumer_s") if master else 0.0
+    nmt = NmtMap(s.get("message", str), s.get("command_signal", str), s.get("node_signal", str), master, consumer_s)
+    if master:
+        try:
+            require_signal(db, master, top.section("conventions").get("nmt_state_signal", str))
+        except ValueError as exc:
+            raise s.error("master_heartbeat", f"DBC {top.values['dbc']} does not match: {exc}") from None
     try:
         message = message_by_name(db, nmt.message)
         require_signal(db, nmt.message, nmt.command_signal)

@@ -10,14 +10,13 @@ from typing import Callable
 import can
 
 from canwire.bus import SocketDrops, burst, echoes_own_frames
-from canwire.codec import BusCodec, Rx, RxError
+from canwire.codec import COUNTER_ERRORS, BusCodec, Rx, RxError
 from canwire.nmt import NmtCommand, NmtState
 from controller.config import BusMap
 
 log = logging.getLogger("canrig.controller")
 
 NMT_BOOT_UP = NmtState.BOOT_UP  # CANopen: a node's first heartbeat after a reset
-_COUNTER_ERRORS = (RxError.REPEATED_COUNTER, RxError.STALE_COUNTER, RxError.SKIPPED_COUNTER)
 
 
 @dataclass
@@ -260,7 +259,7 @@ class ControllerBus:
     def _on_rejected(self, frame: can.Message, error: RxError) -> None:
         if (frame.arbitration_id, frame.is_extended_id) == self._request_id:
             self.requests.append(error)
-        elif error in _COUNTER_ERRORS and frame.arbitration_id in self._heartbeat_roles:
+        elif error in COUNTER_ERRORS and frame.arbitration_id in self._heartbeat_roles:
             # A restarted node's boot-up heartbeat restarts its alive counter, so the sequence
             # check rejects it; its CRC and range passed (the sequence is checked last), so its
             # NMT state can be read: boot-up (0) means the drive came back after a reset.

@@ -27,8 +27,9 @@ import traceback
 from pathlib import Path
 from typing import Any, Callable
 
-from canwire.codec import FrameStats, Rx, RxError
+from canwire.codec import COUNTER_ERRORS, FrameStats, Rx, RxError
 from canwire.gc_quiet import quiet_gc
+from canwire.nmt import NmtState
 from canwire.config import ConfigError
 from canwire.daemon import (
     EXIT_BAD_CONFIG,
@@ -54,7 +55,6 @@ PROGRAM = "canrig controller"
 log = logging.getLogger("canrig.controller")
 
 IDLE_RECV_S = 0.02  # lockstep idle: how long one wait for a frame lasts (bounds the status's jitter)
-COUNTER_ERRORS = (RxError.REPEATED_COUNTER, RxError.STALE_COUNTER, RxError.SKIPPED_COUNTER)
 FAULT_OF = {
     Outcome.FEEDBACK_LOST.value: JobError.FEEDBACK_LOST,
     Outcome.DRIVE_FAULT.value: JobError.DRIVE_FAULT,
@@ -374,7 +374,7 @@ class Daemon:
         log.info("stopping: disabling the drives")
         connected = self.state not in (State.CONNECTING,)
         self.loop.shut_down(Outcome.STOPPED if connected else Outcome.FEEDBACK_LOST, give_up_when_silent=True)
-        self.bus.send_message(self.sup.heartbeat_message, {self.config.nmt_state_signal: 4})  # NMT stopped
+        self.bus.send_message(self.sup.heartbeat_message, {self.config.nmt_state_signal: int(NmtState.STOPPED)})
         self._merge_frames()  # after the last frame, so the report counts every one sent
         write_json(self.results_dir / "daemon.json", {
             "rig": self.rig.name, "pacing": self.pacing.value, "jobs": self.history, "reconnects": self.reconnects,
@@ -579,7 +579,9 @@ class Daemon:
             self._changed = False
             self.bus.note_socket_drops()
         if now >= self._next_heartbeat:
-            self.bus.send_message(self.sup.heartbeat_message, {self.config.nmt_state_signal: 5})  # operational
+            # CiA 301: a node's first heartbeat after its start is the boot-up (0), then operational
+            state = NmtState.BOOT_UP if self._next_heartbeat == 0.0 else NmtState.OPERATIONAL
+            self.bus.send_message(self.sup.heartbeat_message, {self.config.nmt_state_signal: int(state)})
             self._next_heartbeat = now + 0.1
 
     def _send_status(self) -> None:

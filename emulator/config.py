@@ -94,6 +94,7 @@ class EmulatorConfig:
 
     def rx_messages(self) -> list[str]:
         nmt = [self.nmt.message] if self.nmt else []
+        nmt += [self.nmt.master_heartbeat] if self.nmt and self.nmt.master_heartbeat else []
         return [self.sync_message] + [d.command_message for d in self.drives] + nmt
 
     def heartbeat_messages(self) -> list[str]:
@@ -168,7 +169,7 @@ def load_emulator_config(path: str | Path, period_s: float | None = None) -> Emu
         drives=tuple(_drive(name, s, kind) for name, s in top.named_sections("drives").items()),
         sensors=tuple(_sensor(name, s, kind) for name, s in top.named_sections("sensors").items()),
         truth=tuple(_truth(name, s, kind) for name, s in top.named_sections("truth", required=False).items()),
-        nmt=load_nmt(top, db, "node_ids"),
+        nmt=load_nmt(top, db, "node_ids", "master_heartbeat", "master_consumer_s"),
     )
     if config.nmt is not None:
         config = dataclasses.replace(config, node_ids=node_ids(top, db, config.heartbeat_messages()))

@@ -34,14 +34,14 @@ import can
 
 from canwire.bus import SocketDrops, burst, echoes_own_frames
 from canwire.bustiming import arbitration_key
-from canwire.codec import BusCodec, Rx, RxError
+from canwire.codec import COUNTER_ERRORS, BusCodec, Rx, RxError
 from canwire.nmt import ALL_NODES, NmtCommand, NmtState
 from canwire.gc_quiet import quiet_gc
 from canwire.stats import distribution
 from canwire.pacing import Pacing
 from emulator.bus_model import LockstepBus, RealtimeBus
 from emulator.config import DriveConfig, EmulatorConfig
-from emulator.drives.cia402 import EMCY_ID_COLLISION, Emergency
+from emulator.drives.cia402 import EMCY_HEARTBEAT_LOST, EMCY_ID_COLLISION, Emergency
 from emulator.faults import Fault, FaultPlayer
 from emulator.nmt_nodes import NodeStates
 from emulator.rig import PlantSample
@@ -113,6 +113,11 @@ class EmulatorService:
         self.power_ups: list[dict] = []  # the machine's start and each NMT reset of every node, with its plant state
         self.nmt_commands: Counter = Counter()  # NMT commands taken, by name
         self.commands_not_operational = 0  # RPDOs to a node that was not operational: not taken
+        self._master_heard_at: float | None = None  # the NMT master's last heartbeat (None: not armed)
+        master = config.nmt.master_heartbeat if config.nmt else None
+        self._master_heartbeat_id = ((self.codec.message(master).frame_id, self.codec.message(master).is_extended_frame)
+                                     if master else None)
+        self.master_heartbeat_losses = 0
         self._power_up("start")
 
     def _power_up(self, cause: str) -> None:
@@ -180,6 +185,8 @@ class EmulatorService:
             log.debug("rejected frame 0x%x: %s", frame.arbitration_id, decoded.value)
             if self.codec.bus_fault is not None:
                 self._on_bus_fault(self.codec.bus_fault)
+            elif decoded in COUNTER_ERRORS and (frame.arbitration_id, frame.is_extended_id) == self._master_heartbeat_id:
+                self._on_master_heartbeat(frame)  # a new master's first ones: their counters restarted
             return
         if decoded is None:
             return
@@ -187,6 +194,8 @@ class EmulatorService:
             self._on_sync(frame)
         elif self.config.nmt is not None and decoded.name == self.config.nmt.message:
             self._on_nmt(decoded)
+        elif self.config.nmt is not None and decoded.name == self.config.nmt.master_heartbeat:
+            self._on_master_heartbeat(frame)
         else:
             self._on_command(decoded, frame)
 
@@ -240,6 +249,31 @@ class EmulatorService:
                 self.rig.reboot_drive(drive)
                 self._held_commands.pop(drive, None)
         self.nodes.boot_up(nodes)
+
+    def _on_master_heartbeat(self, frame: can.Message) -> None:
+        """CiA 301 heartbeat consumer of the NMT master (the controller): armed by its first
+        heartbeat, disarmed by one that says it stopped (a controller's orderly exit). A new
+        master's first heartbeats count too, though E2E rejects their restarted counters."""
+        message = self.codec.message(self.config.nmt.master_heartbeat)
+        state = int(message.decode(bytes(frame.data), decode_choices=False)[self.config.nmt_state_signal])
+        self._master_heard_at = None if state == NmtState.STOPPED else self.clock()
+        if state == NmtState.BOOT_UP:  # a new master: its counter starts again, what came before no longer counts
+            self.codec.restart(rx=[message.name])
+
+    def _master_lost_if_silent(self) -> None:
+        """The master's heartbeat overdue: every drive's heartbeat-error reaction (a fault, EMCY
+        0x8130), as a drive whose master died does, in both pacings: a lockstep plant, whose time
+        stands still without SYNC, would otherwise hold its last commands for ever. Armed again
+        by the master's next heartbeat."""
+        if self._master_heard_at is None or self.clock() - self._master_heard_at <= self.config.nmt.master_consumer_s:
+            return
+        log.error("no heartbeat from the NMT master (%s) within %g s: every drive faults (EMCY 0x%04x)",
+                  self.config.nmt.master_heartbeat, self.config.nmt.master_consumer_s, EMCY_HEARTBEAT_LOST.error_code)
+        self._master_heard_at = None
+        self.master_heartbeat_losses += 1
+        for name in self.rig.drives:
+            self.rig.fault_drive(name, EMCY_HEARTBEAT_LOST)
+        self._advance(self.rig.t)  # their EMCYs now: no SYNC may come to carry them
 
     # ---- SYNC and commands ---------------------------------------------------------
 
@@ -468,6 +502,8 @@ class EmulatorService:
             self._note_socket_drops()
         if self.modelled_bus is not None:
             self._model_heartbeats_if_due()
+        if self.config.nmt is not None and self.config.nmt.master_heartbeat:
+            self._master_lost_if_silent()
 
     def _note_socket_drops(self) -> None:
         """Frames the kernel dropped at the emulator's socket since the last look (each heartbeat
@@ -571,7 +607,8 @@ class EmulatorService:
             "bus_faults": self.bus_faults,
             "bus_fault_count": self.bus_fault_count,
             "nmt": {"node_states": self.nodes.report(), "commands": dict(self.nmt_commands),
-                    "commands_not_operational": self.commands_not_operational},
+                    "commands_not_operational": self.commands_not_operational,
+                    "master_heartbeat_losses": self.master_heartbeat_losses},
             # counts and rig time above are since the last power-up; the machine's start is the first
             "power_ups": self.power_ups,
             "faults": [] if self.faults is None else self.faults.report(),

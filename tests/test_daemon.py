@@ -6,6 +6,7 @@ No test asserts a wall-clock duration: they wait for log lines and statuses, gen
 from __future__ import annotations
 
 import signal
+import time
 
 import numpy as np
 import pytest
@@ -270,4 +271,28 @@ def test_a_second_controller_resets_the_used_emulator_and_repeats_the_first_run(
     assert all(p["plant_state"] == emulator["power_ups"][0]["plant_state"] for p in emulator["power_ups"])
     # A reset makes the emulator forget the last controller's counters: only the third, which
     # does not reset, costs a skipped counter on its first SYNC and on each drive's first command.
-    assert emulator["frames"]["errors"] == {"skipped_counter": 4}
+    # Each new controller's boot-up heartbeat (its counter from 0) is one stale counter: the
+    # emulator consumes the controller's heartbeat, and follows its new counter from there.
+    assert emulator["frames"]["errors"] == {"skipped_counter": 4, "stale_counter": 2}
+    assert emulator["frames"]["errors_by_id"]["0x710"] == 2
+
+
+def test_the_drives_fault_when_the_controller_dies_and_not_when_it_stops(tmp_path):
+    """The emulated drives consume the controller's heartbeat: a controller stopped with SIGTERM
+    signs off (its last heartbeat says NMT stopped) and is not missed; a killed one is, within
+    the consumer time, in lockstep too (no SYNC comes, so no watchdog would ever trip): every
+    drive faults with EMCY 0x8130 and the emulator says so."""
+    with DaemonPair(tmp_path) as pair:
+        pair.host.wait_ready()
+        assert pair.restart_controller() == 0
+        pair.host.wait_ready()
+        stopped_at = time.monotonic()
+        pair.controller.kill()
+        pair.controller.wait()
+        wait_for_line(tmp_path / "emulator.log", "no heartbeat from the NMT master (CTRL_Heartbeat)", 60.0, pair.emulator)
+        noticed_after_s = time.monotonic() - stopped_at
+        pair.controller = None  # killed: nothing to stop
+    report = read_json(tmp_path / "emulator.json")
+    assert report["nmt"]["master_heartbeat_losses"] == 1  # the SIGTERM'd controller was not missed
+    assert set(report["drive_states"].values()) == {"FAULT"}
+    assert noticed_after_s >= 2.0  # the consumer time, not less

@@ -675,3 +675,47 @@ def test_nmt_commands_for_other_nodes_or_unknown_change_nothing(config, make_nod
     answer = node.sync()
     assert all(answer.statusword(d) == SW_OPERATION_ENABLED for d in config.drives)
     assert node.service.report()["nmt"]["commands"] == {"unknown": 2}
+
+
+def test_a_silent_nmt_master_faults_every_drive_and_one_that_signed_off_does_not(config) -> None:
+    """The drives consume the controller's heartbeat (CiA 301): armed by its first, faulted
+    (EMCY 0x8130) once it is overdue by the consumer time, on the emulator's clock; a master
+    whose last heartbeat said "stopped" has signed off and is not missed."""
+    now = [0.0]
+    channel = f"test-master-{uuid.uuid4().hex}"
+    bus, listener = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
+    try:
+        service = EmulatorService(config, bus, Pacing.LOCKSTEP, clock=lambda: now[0])
+        master = BusCodec(config.db, [], [config.nmt.master_heartbeat], config.counter_signal, config.crc_signal)
+
+        def heartbeat(state: int) -> None:
+            service.handle(master.encode(config.nmt.master_heartbeat, {config.nmt_state_signal: state}))
+
+        def emcy_codes() -> list[int]:
+            frames = []
+            while (frame := listener.recv(timeout=0)) is not None:
+                frames.append(frame)
+            emcy = {config.db.get_message_by_name(d.emcy_message).frame_id: d for d in config.drives}
+            return [int(config.db.decode_message(f.arbitration_id, bytes(f.data))[config.emcy_code_signal])
+                    for f in frames if f.arbitration_id in emcy]
+
+        service._heartbeat_if_due()
+        now[0] = 100.0  # never heard: not armed
+        service._heartbeat_if_due()
+        assert emcy_codes() == [] and service.master_heartbeat_losses == 0
+        heartbeat(5)
+        now[0] += config.nmt.master_consumer_s - 0.01
+        service._heartbeat_if_due()
+        assert emcy_codes() == []
+        now[0] += 0.02
+        service._heartbeat_if_due()
+        assert emcy_codes() == [0x8130] * len(config.drives) and service.master_heartbeat_losses == 1
+        assert all(d.state in (DriveState.FAULT_REACTION_ACTIVE, DriveState.FAULT) for d in service.rig.drives.values())
+        heartbeat(5)
+        heartbeat(4)  # NMT stopped: the controller's orderly exit
+        now[0] += 10 * config.nmt.master_consumer_s
+        service._heartbeat_if_due()
+        assert emcy_codes() == [] and service.master_heartbeat_losses == 1
+    finally:
+        listener.shutdown()
+        bus.shutdown()

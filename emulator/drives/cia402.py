@@ -146,6 +146,7 @@ EMCY_RPDO_TIMEOUT = Emergency(error_code=0x8250, error_register=0x11)  # generic
 EMCY_ERROR_RESET = Emergency(error_code=0x0000, error_register=0x00)
 # CiA 301 "CAN-ID collision": another node produces on an ID of this node's bus (canwire/busfault.py)
 EMCY_ID_COLLISION = Emergency(error_code=0x8150, error_register=0x11)
+EMCY_HEARTBEAT_LOST = Emergency(error_code=0x8130, error_register=0x11)  # CiA 301: life guard or heartbeat error
 
 _WATCHDOG_ARMED = frozenset(
     {_S.READY_TO_SWITCH_ON, _S.SWITCHED_ON, _S.OPERATION_ENABLED, _S.QUICK_STOP_ACTIVE}
