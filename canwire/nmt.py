@@ -66,7 +66,9 @@ def load_nmt(top: Section, db: cantools.database.can.Database, *extra_keys: str)
     if "nmt" not in top.values:
         return None
     s = top.section("nmt").only("message", "command_signal", "node_signal", *extra_keys)
-    master = s.get("master_heartbeat", str, "") or None if "master_heartbeat" in extra_keys else None
+    master = (s.get("master_heartbeat", str, "") or None) if "master_heartbeat" in extra_keys else None
+    if master is None and "master_consumer_s" in s.values:
+        raise s.error("master_consumer_s", "a consumer time needs master_heartbeat, the heartbeat it consumes")
     consumer_s = s.positive("master_consumer_s") if master else 0.0
     nmt = NmtMap(s.get("message", str), s.get("command_signal", str), s.get("node_signal", str), master, consumer_s)
     if master:

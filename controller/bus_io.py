@@ -134,8 +134,8 @@ class ControllerBus:
     def send_nmt(self, command: NmtCommand, node_id: int) -> None:
         """A CiA 301 NMT command. A reset restarts the nodes' alive counters, so what this side
         knew of them is forgotten (after taking what is queued from before): each node's next
-        frame counts as its first. A frame sent in the microseconds between that and the reset
-        may still cost one counter reject."""
+        frame counts as its first. A frame still under way from before costs its node's boot-up
+        one counter reject, after which the boot-up makes this side forget again (_booted)."""
         nmt = self.config.nmt
         if command in (NmtCommand.RESET_NODE, NmtCommand.RESET_COMMUNICATION):
             self.drain()

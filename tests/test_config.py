@@ -171,6 +171,17 @@ CASES = [
     ("emulator", "fine_stage.dbc", r"^(BO_ 128 SYNC: 2 CTRL\n) SG_ AliveCounter :", r"\1 SG_ Alive :", ["SYNC", "'AliveCounter'", "E2E"]),
     ("controller", "fine_stage.dbc", r"^(BO_ 513 VCM1_Command: 6 CTRL\n(?: SG_ .*\n){2}) SG_ AliveCounter :", r"\1 SG_ Alive :",
      ["VCM1_Command", "'AliveCounter'", "E2E"]),
+    # the NMT table (issue 15): its signals in the DBC, CiA 301's frame, node IDs, the master's heartbeat
+    ("emulator", "emulator.toml", r'^command_signal = "NmtCommand"$', 'command_signal = "NmtCmd"', ["nmt.message", "NmtCmd"]),
+    ("emulator", "emulator.toml", r'^message = "NMT"$', 'message = "VCM1_EMCY"', ["nmt.message", "NmtCommand"]),
+    ("emulator", "emulator.toml", r'^node_signal = "NmtNodeId"$', 'node_signal = "NmtNodeId"\nnode_id = 3', ["nmt.node_id", "unknown key"]),
+    ("emulator", "emulator.toml", r'^master_consumer_s = .*$', 'master_consumer_s = 0', ["nmt.master_consumer_s", "positive"]),
+    ("emulator", "emulator.toml", r'^master_heartbeat = .*$', '', ["nmt.master_consumer_s", "needs master_heartbeat"]),
+    ("emulator", "emulator.toml", r'^master_heartbeat = .*$', 'master_heartbeat = "CTRL_Heartbeat"\nnode_ids = { VCM1_Heartbeat = 1, '
+     'VCM2_Heartbeat = 1, THY_Heartbeat = 3, XSENS_Heartbeat = 4, THSENS_Heartbeat = 5 }', ["nmt.node_ids", "share an ID"]),
+    ("controller", "controller.toml", r'^reset_on_connect = .*$', 'reset_on_connect = "yes"', ["nmt.reset_on_connect", "expected bool"]),
+    ("controller", "controller.toml", r'^command_signal = "NmtCommand"$', 'command_signal = "NmtCommand"\nreset = true',
+     ["nmt.reset", "unknown key", "reset_on_connect"]),
     # a DBC that does not parse
     ("emulator", "fine_stage.dbc", r"^BO_ 513 VCM1_Command: 6 CTRL$", "BO_ 513 VCM1_Command 6 CTRL", ["dbc", "does not parse"]),
     ("controller", "fine_stage.dbc", r"^BO_ 513 VCM1_Command: 6 CTRL$", "BO_ 513 VCM1_Command 6 CTRL", ["dbc", "does not parse"]),
