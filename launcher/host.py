@@ -61,6 +61,9 @@ class Status:
     progress: int
 
 
+RESET_JOB = "reset"  # every rig's job that clears a drive or bus fault (the DBC's job code 15)
+
+
 class Host:
     def __init__(self, controller_config: str | Path, bus: can.BusABC, log: Callable[[str], None] | None = None):
         top = load_toml(controller_config)
@@ -115,8 +118,9 @@ class Host:
                 return status
         raise HostError(f"no status {what} within {timeout_s:g} s (last: {self.last})")
 
-    def wait_ready(self, timeout_s: float = READY_TIMEOUT_S) -> Status:
-        """Until the controller holds the rig and takes jobs (idle or done), saying what it does meanwhile."""
+    def wait_ready(self, timeout_s: float = READY_TIMEOUT_S, fault_too: bool = False) -> Status:
+        """Until the controller holds the rig and takes jobs (idle or done; with `fault_too`, also
+        in fault: it takes a reset there), saying what it does meanwhile."""
         seen: list[str] = []
 
         def note(status: Status) -> None:
@@ -124,7 +128,8 @@ class Host:
                 seen.append(status.state)
                 self.log(f"controller: {status.state}" + (f" ({status.error})" if status.error != "none" else ""))
 
-        return self.wait(lambda s: s.state in ("idle", "done"), timeout_s, "idle or done", note)
+        ready = ("idle", "done", "fault") if fault_too else ("idle", "done")
+        return self.wait(lambda s: s.state in ready, timeout_s, " or ".join(ready), note)
 
     # ---- requests ------------------------------------------------------------------------
 
@@ -177,8 +182,9 @@ class Host:
         return value
 
     def run(self, job: str, timeout_s: float, **parameters: Any) -> Status:
-        """Request a job and wait for its end (done or fault), with progress lines; a refusal raises Refused."""
-        self.wait_ready()
+        """Request a job and wait for its end (done or fault), with progress lines; a refusal raises
+        Refused. A `reset` may be asked of a controller in fault: it is what clears one."""
+        self.wait_ready(fault_too=job == RESET_JOB)
         counter = self.send(job, **parameters)
         answer = self.wait(lambda s: s.request_counter == counter, ANSWER_TIMEOUT_S, f"answering request {counter}")
         if answer.error in REFUSALS and answer.job_counter != counter:

@@ -222,6 +222,11 @@ def test_the_pytest_plugin_runs_a_job_against_a_faulted_rig(canrig_rig) -> None:
     status, results = rig.job("move", target=0.0, duration=0.4)  # the drive fault comes at 0.6 s of rig time
     assert status.error == "drive_fault"
     assert {"drive": "f_x1", "error_code": "0x2310", "error_register": "0x03"} in results["emergencies"]
+    # The daemon's drive-fault path: in fault until a reset request, which clears it; then jobs again.
+    status, _ = rig.job("reset")
+    assert status.state == "done" and status.error == "none"
+    status, results = rig.job("move", target=5e-6, duration=0.3)
+    assert status.state == "done" and results["outcome"] == "completed"
     report = rig.stop()
     assert [(f["kind"], f["hits"] > 0) for f in report["faults"]] == [("sensor_bias", True), ("drive_fault", True)]
 
