@@ -154,15 +154,18 @@ def test_a_drive_off_the_bus_neither_answers_nor_takes_commands(make_rig, tmp_pa
                                                               controller_config) -> None:
     """Bus-off for 10 ms: the drive's answers are lost (10 cycles without them, then one
     more: its next counter has skipped), so are the commands sent to it meanwhile; it comes
-    back on its own and the run completes. (Its heartbeats are lost too, while each of those
-    cycles waits out the lockstep timeout on the wall clock: the consumer time is longer here.)"""
+    back on its own and the run completes. (Its heartbeats are lost too, while those cycles wait
+    on the wall clock: the consumer time is longer here.)"""
     run, _trace, _t, faults, rig = _run(make_rig, tmp_path, emulator_config,
                                         '[[fault]]\nkind = "bus_off"\ntarget = "vcm_x1"\nat_s = 0.1\nduration_s = 0.01\n',
                                         _with_timing(controller_config, lockstep_feedback_timeout_s=0.2,
                                                      heartbeat_consumer_s=10.0))
     assert run.outcome is Outcome.COMPLETED
-    # One skip on its answers, one on its heartbeats (the wait spans seconds of the wall clock).
-    assert run.timing.incomplete_feedback == 11 and rig.controller_bus.codec.stats.errors == {"skipped_counter": 2}
+    # One skip on its answers; one on its heartbeats if one fell due while it was off (they go
+    # by the wall clock, and how long those cycles take on it varies).
+    stats = rig.controller_bus.codec.stats
+    assert run.timing.incomplete_feedback == 11 and set(stats.errors) == {"skipped_counter"}
+    assert stats.errors_by_id["0x181"] == 1 and stats.errors_by_id["0x701"] <= 1
     assert faults[0]["hits"] >= 10 + 10  # 10 answers lost and 10 commands not taken, and heartbeats
 
 
