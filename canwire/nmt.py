@@ -100,17 +100,17 @@ def node_id_of(db: cantools.database.can.Database, heartbeat_message: str) -> in
 def node_ids(top: Section, db: cantools.database.can.Database, heartbeats: list[str]) -> dict[str, int]:
     """Each node's ID by its heartbeat message: `[nmt] node_ids` where the config gives them (a
     DBC off CANopen's identifiers), else from the heartbeats' IDs (0x700 + node ID)."""
-    given = top.section("nmt").values.get("node_ids")
-    if given is None:
+    nmt = top.section("nmt")
+    if "node_ids" not in nmt.values:
         try:
             return {name: node_id_of(db, name) for name in heartbeats}
         except ValueError as exc:
-            raise top.section("nmt").error("node_ids", f"needed: {exc}") from None
-    table = top.section("nmt").section("node_ids").only(*heartbeats)
+            raise nmt.error("node_ids", f"needed: {exc}") from None
+    table = nmt.section("node_ids").only(*heartbeats)
     ids = {name: table.positive(name, int) for name in heartbeats}
     bad = [name for name, n in ids.items() if n > MAX_NODE_ID]
     if bad:
         raise table.error(bad[0], f"must be a node ID 1-{MAX_NODE_ID}, got {ids[bad[0]]}")
     if len(set(ids.values())) != len(ids):
-        raise top.section("nmt").error("node_ids", f"two nodes share an ID: {ids}")
+        raise nmt.error("node_ids", f"two nodes share an ID: {ids}")
     return ids

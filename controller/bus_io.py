@@ -16,7 +16,6 @@ from controller.config import BusMap
 
 log = logging.getLogger("canrig.controller")
 
-NMT_BOOT_UP = NmtState.BOOT_UP  # CANopen: a node's first heartbeat after a reset
 
 
 @dataclass
@@ -265,7 +264,7 @@ class ControllerBus:
             # NMT state can be read: boot-up (0) means the drive came back after a reset.
             role, name = self._heartbeat_roles[frame.arbitration_id]
             state = self.config.db.get_message_by_name(name).decode(bytes(frame.data), decode_choices=False)
-            if int(state[self.config.nmt_state_signal]) == NMT_BOOT_UP:
+            if int(state[self.config.nmt_state_signal]) == NmtState.BOOT_UP:
                 self._booted(role)
 
     def _booted(self, role: str) -> None:
@@ -307,7 +306,7 @@ class ControllerBus:
         def handle(_feedback: CycleFeedback, rx: Rx) -> None:
             self.heartbeats[role] = int(rx.signals[self.config.nmt_state_signal])
             self.heartbeat_consumer.heard(role)
-            if self.heartbeats[role] == NMT_BOOT_UP:
+            if self.heartbeats[role] == NmtState.BOOT_UP:
                 self._booted(role)
 
         return handle

@@ -30,6 +30,7 @@ import can
 
 from canwire.config import Section, load_toml
 from emulator.config import EmulatorConfig
+from emulator import nmt_nodes
 from emulator.drives.cia402 import Emergency
 from emulator.rigs import RIGS
 
@@ -50,6 +51,7 @@ KINDS: dict[str, tuple[str, dict[str, tuple[type, Any]]]] = {
     "parameter_change": ("parameter", {"value": (float, None)}),
 }
 TIME_GUARD_S = 1e-9
+PLANT_EVENTS = {"load_disturbance": "load", "parameter_change": "parameter"}  # fault -> the rig's event kind
 # Faults that last: lost counts are an encoder's permanent offset, a drive fault lasts until a
 # fault reset; neither takes a duration. A node that goes bus-off comes back (CAN's recovery):
 # one that stays away is a silent node.
@@ -107,7 +109,7 @@ def _fault(index: int, s: Section, config: EmulatorConfig, seed: int) -> Fault:
     end_s = at_s + s.positive("duration_s") if "duration_s" in s.values else float("inf")
     values = {}
     for name, (kind_of, default) in parameters.items():
-        values[name] = s.get(name, kind_of, default) if default is not None else s.get(name, kind_of)
+        values[name] = s.get(name, kind_of, default)  # no default: required
     if "fraction" in values and not 0.0 < values["fraction"] <= 1.0:
         raise s.error("fraction", f"must be in (0, 1], got {values['fraction']!r}")
     if "std" in values:
@@ -151,21 +153,22 @@ class FaultPlayer:
     def __init__(self, faults: list[Fault], config: EmulatorConfig):
         self.faults = faults
         self._frame_faults: dict[str, list[Fault]] = {}  # message -> drop/corrupt/silent faults on it
-        self._messages_of_node = {d.name: (d.feedback_message, d.emcy_message, d.heartbeat_message) for d in config.drives}
-        self._messages_of_node.update({s.name: (s.message,) for s in config.sensors})
+        # A silent or bus-off drive or sensor: its whole node (a drive and the encoder on it alike)
+        node_of_message, node_of = nmt_nodes.node_of_message(config), nmt_nodes.node_of_device(config)
+        off_nodes = [f for f in faults if f.kind in ("node_silent", "bus_off")]
         for fault in faults:
             if fault.kind in ("drop", "corrupt"):
                 self._frame_faults.setdefault(fault.target, []).append(fault)
-            elif fault.kind in ("node_silent", "bus_off"):
-                for message in self._messages_of_node[fault.target]:
-                    self._frame_faults.setdefault(message, []).append(fault)
+        for message, node in node_of_message.items():
+            self._frame_faults.setdefault(message, []).extend(f for f in off_nodes if node_of[f.target] == node)
         self._sensor_faults = {s.name: [f for f in faults if f.target == s.name and f.kind.startswith(("sensor", "lost"))]
                                for s in config.sensors}
         self._counts = {s.name: config.db.get_message_by_name(s.message).get_signal_by_name(s.signal).scale
                         for s in config.sensors}
         self._drive_faults = [f for f in faults if f.kind == "drive_fault"]
         self._delays = {f.target: f for f in faults if f.kind == "delay"}
-        self._off_drives = [f for f in faults if f.kind == "bus_off" and f.target in {d.name for d in config.drives}]
+        self._off_nodes = [(f, node_of[f.target]) for f in faults if f.kind == "bus_off"]
+        self._node_of = node_of
         self._error_frames = [f for f in faults if f.kind == "error_frames"]
 
     def frame_out(self, message: str, frame: can.Message, t: float) -> can.Message | None:
@@ -190,8 +193,8 @@ class FaultPlayer:
 
     def takes_commands(self, drive: str, t: float) -> bool:
         """A drive's node off the bus receives nothing: its commands are lost to it."""
-        for fault in self._off_drives:
-            if fault.target == drive and fault.active(t):
+        for fault, node in self._off_nodes:
+            if node == self._node_of[drive] and fault.active(t):
                 fault.hits += 1
                 return False
         return True
@@ -227,26 +230,20 @@ class FaultPlayer:
             fault.hits = 1
         return [(f.target, Emergency(f.parameters["error_code"], f.parameters["error_register"])) for f in due]
 
-    def parameter_changes(self) -> list[tuple[float, str, float | None]]:
-        """(rig time, parameter, value): each parameter change's start, and where it has a
-        duration its end (value None: back to the rig's own)."""
-        edges: list[tuple[float, str, float | None]] = []
+    def plant_events(self) -> list[tuple[float, str, str, float | None]]:
+        """(rig time, kind, name, value) of each fault on the plant, at its start and, where it
+        has a duration, at its end: a load disturbance as a "load" change of its input (undone
+        at the end), a parameter change as the "parameter"'s value (None at the end: the rig's
+        own), for TickedRig.schedule_plant_event."""
+        events: list[tuple[float, str, str, float | None]] = []
         for fault in self.faults:
-            if fault.kind == "parameter_change":
-                edges.append((fault.at_s, fault.target, fault.parameters["value"]))
-                if fault.end_s != float("inf"):
-                    edges.append((fault.end_s, fault.target, None))
-        return edges
-
-    def disturbances(self) -> list[tuple[float, str, float]]:
-        """(rig time, plant input, change of its load): each load disturbance's start and end."""
-        edges = []
-        for fault in self.faults:
-            if fault.kind == "load_disturbance":
-                edges.append((fault.at_s, fault.target, fault.parameters["value"]))
-                if fault.end_s != float("inf"):
-                    edges.append((fault.end_s, fault.target, -fault.parameters["value"]))
-        return edges
+            if fault.kind not in PLANT_EVENTS:
+                continue
+            kind, value = PLANT_EVENTS[fault.kind], fault.parameters["value"]
+            events.append((fault.at_s, kind, fault.target, value))
+            if fault.end_s != float("inf"):
+                events.append((fault.end_s, kind, fault.target, -value if kind == "load" else None))
+        return events
 
     def restart(self) -> None:
         """A power-up (an NMT reset of every node): the schedule plays again from rig time 0."""

@@ -15,16 +15,28 @@ from emulator.config import EmulatorConfig
 STATE_AFTER_BOOT_UP = NmtState.OPERATIONAL  # self-starting
 
 
+def node_of_message(config: EmulatorConfig) -> dict[str, str]:
+    """Each message of a node (its drives' command, feedback and EMCY, its sensors', its
+    heartbeat) -> the node's heartbeat."""
+    node_of: dict[str, str] = {}
+    for d in config.drives:
+        for message in (d.command_message, d.feedback_message, d.emcy_message, d.heartbeat_message):
+            node_of[message] = d.heartbeat_message
+    for s in config.sensors:
+        node_of[s.message] = node_of[s.heartbeat_message] = s.heartbeat_message
+    return node_of
+
+
+def node_of_device(config: EmulatorConfig) -> dict[str, str]:
+    """Each drive and sensor (by name) -> the heartbeat of the node it is on."""
+    return {**{d.name: d.heartbeat_message for d in config.drives}, **{s.name: s.heartbeat_message for s in config.sensors}}
+
+
 class NodeStates:
     def __init__(self, config: EmulatorConfig):
         self._heartbeats = config.heartbeat_messages()
         self._node_ids = config.node_ids  # heartbeat -> node ID (empty without an [nmt] table)
-        self._node_of_message: dict[str, str] = {}
-        for d in config.drives:
-            for message in (d.command_message, d.feedback_message, d.emcy_message, d.heartbeat_message):
-                self._node_of_message[message] = d.heartbeat_message
-        for s in config.sensors:
-            self._node_of_message[s.message] = self._node_of_message[s.heartbeat_message] = s.heartbeat_message
+        self._node_of_message = node_of_message(config)
         self._drives_of = {hb: [d.name for d in config.drives if d.heartbeat_message == hb] for hb in self._heartbeats}
         self.state: dict[str, NmtState] = {}
         self.boot_up(self._heartbeats)

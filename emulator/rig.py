@@ -103,17 +103,14 @@ class TickedRig:
         drive.fault(emergency)
         self._emergencies.extend((name, e) for e in drive.update(self.t))
 
-    def schedule_load(self, t: float, plant_input: str, change: float) -> None:
-        """From rig time t on, `plant_input` carries `change` more beside its drive's output (a
-        load disturbance); scheduled before the plant is integrated past t."""
+    def schedule_plant_event(self, t: float, kind: str, name: str, value: float | None) -> None:
+        """From rig time t on (scheduled before the plant is integrated past t): a "load" event,
+        plant input `name` carrying `value` more beside its drive's output (a load disturbance);
+        a "parameter" event, the plant's parameter `name` at `value` (None: the rig's own now)."""
+        if kind == "parameter" and value is None:
+            value = self.parameter(name)
         tick = max(self.ticks_at(t), self.tick)
-        heapq.heappush(self._plant_events, (tick, next(self._sequence), "load", plant_input, change))
-
-    def schedule_parameter(self, t: float, name: str, value: float) -> None:
-        """From rig time t on, the plant's parameter `name` is `value` (a fault: a load picked
-        up, a spring that weakens); scheduled before the plant is integrated past t."""
-        tick = max(self.ticks_at(t), self.tick)
-        heapq.heappush(self._plant_events, (tick, next(self._sequence), "parameter", name, value))
+        heapq.heappush(self._plant_events, (tick, next(self._sequence), kind, name, value))
 
     def advance_to(self, t: float) -> list[tuple[str, Emergency]]:
         """Integrate up to time t, applying due commands; returns the emergencies raised."""

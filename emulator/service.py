@@ -114,9 +114,11 @@ class EmulatorService:
         self.nmt_commands: Counter = Counter()  # NMT commands taken, by name
         self.commands_not_operational = 0  # RPDOs to a node that was not operational: not taken
         self._master_heard_at: float | None = None  # the NMT master's last heartbeat (None: not armed)
-        master = config.nmt.master_heartbeat if config.nmt else None
-        self._master_heartbeat_id = ((self.codec.message(master).frame_id, self.codec.message(master).is_extended_frame)
-                                     if master else None)
+        # The NMT messages this emulator takes (None: the rig has none): the command, the master's heartbeat
+        self._nmt_message = config.nmt.message if config.nmt else None
+        self._master_heartbeat = config.nmt.master_heartbeat if config.nmt else None
+        master = self._master_heartbeat and self.codec.message(self._master_heartbeat)
+        self._master_heartbeat_id = (master.frame_id, master.is_extended_frame) if master else None
         self.master_heartbeat_losses = 0
         self._power_up("start")
 
@@ -130,10 +132,8 @@ class EmulatorService:
         self.nodes = NodeStates(config)
         if self.faults is not None:
             self.faults.restart()
-            for t, plant_input, change in self.faults.disturbances():
-                self.rig.schedule_load(t, plant_input, change)
-            for t, name, value in self.faults.parameter_changes():
-                self.rig.schedule_parameter(t, name, self.rig.parameter(name) if value is None else value)
+            for event in self.faults.plant_events():
+                self.rig.schedule_plant_event(*event)
         self.codec.restart(tx=config.tx_messages(), rx=config.rx_messages())
         self.modelled_bus = (LockstepBus(config.bus, config.period_s, config.controller_compute_s, deferred=self._model_deferred)
                              if pacing is Pacing.LOCKSTEP else None)
@@ -192,9 +192,9 @@ class EmulatorService:
             return
         if decoded.name == self.config.sync_message:
             self._on_sync(frame)
-        elif self.config.nmt is not None and decoded.name == self.config.nmt.message:
+        elif decoded.name == self._nmt_message:
             self._on_nmt(decoded)
-        elif self.config.nmt is not None and decoded.name == self.config.nmt.master_heartbeat:
+        elif decoded.name == self._master_heartbeat:
             self._on_master_heartbeat(frame)
         else:
             self._on_command(decoded, frame)
@@ -254,7 +254,7 @@ class EmulatorService:
         """CiA 301 heartbeat consumer of the NMT master (the controller): armed by its first
         heartbeat, disarmed by one that says it stopped (a controller's orderly exit). A new
         master's first heartbeats count too, though E2E rejects their restarted counters."""
-        message = self.codec.message(self.config.nmt.master_heartbeat)
+        message = self.codec.message(self._master_heartbeat)
         state = int(message.decode(bytes(frame.data), decode_choices=False)[self.config.nmt_state_signal])
         self._master_heard_at = None if state == NmtState.STOPPED else self.clock()
         if state == NmtState.BOOT_UP:  # a new master: its counter starts again, what came before no longer counts
@@ -502,7 +502,7 @@ class EmulatorService:
             self._note_socket_drops()
         if self.modelled_bus is not None:
             self._model_heartbeats_if_due()
-        if self.config.nmt is not None and self.config.nmt.master_heartbeat:
+        if self._master_heartbeat is not None:
             self._master_lost_if_silent()
 
     def _note_socket_drops(self) -> None:
