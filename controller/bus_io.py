@@ -98,6 +98,7 @@ class ControllerBus:
         # the RxError), nodes that announced a boot-up, and what runs after every cycle.
         self.requests: list[Rx | RxError] = []
         self.boot_ups: set[str] = set()
+        self._awaiting_boot_up: set[str] = set()  # drives this side reset, until their boot-up
         self.cycle_hooks: list[Callable[[], None]] = []
         self._heartbeat_roles = {config.db.get_message_by_name(d.heartbeat_message).frame_id: (role, d.heartbeat_message)
                                  for role, d in config.drives.items()}
@@ -133,12 +134,12 @@ class ControllerBus:
     def send_nmt(self, command: NmtCommand, node_id: int) -> None:
         """A CiA 301 NMT command. A reset restarts the nodes' alive counters, so what this side
         knew of them is forgotten (after taking what is queued from before): each node's next
-        frame counts as its first. A frame still under way from before costs its node's boot-up
-        one counter reject, after which the boot-up makes this side forget again (_booted)."""
+        frame counts as its first, and each drive's boot-up is awaited (_expect_boot_up)."""
         nmt = self.config.nmt
         if command in (NmtCommand.RESET_NODE, NmtCommand.RESET_COMMUNICATION):
             self.drain()
             self.codec.restart(rx=[m for m in self.config.rx_messages() if m not in self._host_messages])
+            self._awaiting_boot_up = set(self.config.drives)
         self._send(self.codec.encode(nmt.message, {nmt.command_signal: int(command), nmt.node_signal: node_id}))
 
     def send_message(self, name: str, signals: dict[str, float]) -> None:
@@ -231,6 +232,8 @@ class ControllerBus:
         return pending
 
     def receive(self, frame: can.Message, feedback: CycleFeedback) -> None:
+        if self._awaiting_boot_up and frame.arbitration_id in self._heartbeat_roles:
+            self._expect_boot_up(frame)
         decoded = self.codec.decode(frame)
         if isinstance(decoded, RxError):
             log.debug("rejected frame 0x%x: %s", frame.arbitration_id, decoded.value)
@@ -263,9 +266,21 @@ class ControllerBus:
             # check rejects it; its CRC and range passed (the sequence is checked last), so its
             # NMT state can be read: boot-up (0) means the drive came back after a reset.
             role, name = self._heartbeat_roles[frame.arbitration_id]
-            state = self.config.db.get_message_by_name(name).decode(bytes(frame.data), decode_choices=False)
-            if int(state[self.config.nmt_state_signal]) == NmtState.BOOT_UP:
+            if self._nmt_state_of(name, frame) == NmtState.BOOT_UP:
                 self._booted(role)
+
+    def _expect_boot_up(self, frame: can.Message) -> None:
+        """After this side's NMT reset: a drive's boot-up is awaited, so its restarted counter
+        is taken as the first of its new life, before the E2E check (a heartbeat of its last
+        life still under way when it reset would otherwise make the boot-up a stale counter)."""
+        role, name = self._heartbeat_roles[frame.arbitration_id]
+        if role in self._awaiting_boot_up and self._nmt_state_of(name, frame) == NmtState.BOOT_UP:
+            self._awaiting_boot_up.discard(role)
+            self._booted(role)
+
+    def _nmt_state_of(self, heartbeat: str, frame: can.Message) -> int:
+        signals = self.config.db.get_message_by_name(heartbeat).decode(bytes(frame.data), decode_choices=False)
+        return int(signals[self.config.nmt_state_signal])
 
     def _booted(self, role: str) -> None:
         """A drive announced its boot-up: its alive counters started again, so what came before

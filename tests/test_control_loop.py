@@ -23,7 +23,9 @@ from typing import Callable
 import can
 import pytest
 
-from controller.bus_io import ControllerBus
+from canwire.codec import BusCodec
+from canwire.nmt import NmtCommand
+from controller.bus_io import ControllerBus, CycleFeedback
 from controller.rigs.fine_stage.config import ControllerConfig, load_controller_config
 from controller.drive_master import (
     CW_DISABLE_VOLTAGE,
@@ -598,3 +600,31 @@ def test_first_disabling_word_turns_the_output_off() -> None:
     drive.on_command(0.0, controlword_towards_disabled(DriveStatus.OPERATION_ENABLED), 1.0)
     assert drive.state is DriveState.SWITCHED_ON
     assert drive.output() == 0.0
+
+
+def test_a_heartbeat_under_way_when_the_controller_resets_costs_the_boot_up_no_reject(controller_config) -> None:
+    """The controller resets every node (NMT); a drive's heartbeat of its last life, sent just
+    before the reset reached it, arrives after: the boot-up that follows (its counter from 0)
+    is the first of a new life, not a stale counter."""
+    channel = f"test-boot-{uuid.uuid4().hex}"
+    controller_side, node_side = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
+    try:
+        bus = ControllerBus(controller_config, controller_side)
+        drive = controller_config.drives["f_x1"]
+        node = BusCodec(controller_config.db, [], [drive.heartbeat_message], controller_config.counter_signal,
+                        controller_config.crc_signal)
+
+        def heartbeat(state: int) -> None:
+            bus.receive(node.encode(drive.heartbeat_message, {controller_config.nmt_state_signal: state}), CycleFeedback())
+
+        for _ in range(5):
+            heartbeat(5)
+        bus.send_nmt(NmtCommand.RESET_NODE, 0)
+        heartbeat(5)  # under way from before the reset
+        node.restart(tx=[drive.heartbeat_message])
+        heartbeat(0)  # the boot-up
+        heartbeat(5)
+        assert not bus.codec.stats.errors and "f_x1" in bus.boot_ups
+    finally:
+        controller_side.shutdown()
+        node_side.shutdown()
