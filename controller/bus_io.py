@@ -23,6 +23,7 @@ class CycleFeedback:
     """The valid frames one cycle brought, by role."""
 
     statuswords: dict[str, int] = field(default_factory=dict)
+    actuals: dict[str, float] = field(default_factory=dict)  # drives whose map names an actual value
     sensors: dict[str, float] = field(default_factory=dict)
     evaluation: dict[str, float] = field(default_factory=dict)
     emergencies: list[tuple[str, int, int]] = field(default_factory=list)  # every EMCY: (role, code, register)
@@ -77,7 +78,7 @@ class ControllerBus:
                               config.crc_signal, config.fault_limits, echoes_own_frames(bus))
         self._route: dict[str, Callable[[CycleFeedback, Rx], None]] = {}
         for role, d in config.drives.items():
-            self._route[d.feedback_message] = self._statusword_handler(role, d.statusword_signal)
+            self._route[d.feedback_message] = self._feedback_handler(role, d.statusword_signal, d.actual_signal)
             self._route[d.emcy_message] = self._emcy_handler(role)
             self._route[d.heartbeat_message] = self._heartbeat_handler(role)
         for role, ref in config.sensors.items():
@@ -291,9 +292,11 @@ class ControllerBus:
 
     # ---- routing -------------------------------------------------------------------
 
-    def _statusword_handler(self, role: str, signal: str) -> Callable[[CycleFeedback, Rx], None]:
+    def _feedback_handler(self, role: str, statusword: str, actual: str | None) -> Callable[[CycleFeedback, Rx], None]:
         def handle(feedback: CycleFeedback, rx: Rx) -> None:
-            feedback.statuswords[role] = int(rx.signals[signal])
+            feedback.statuswords[role] = int(rx.signals[statusword])
+            if actual is not None:
+                feedback.actuals[role] = float(rx.signals[actual])
             self._heard_at[role] = self.cycle
 
         return handle

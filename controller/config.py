@@ -26,6 +26,9 @@ class DriveRole:
     statusword_signal: str
     emcy_message: str
     heartbeat_message: str
+    # The feedback's actual value (the setpoint as the drive applies it), where the map names one:
+    # traced beside the commands, and what identification takes as the plant input.
+    actual_signal: str | None = None
     # CiA 301 synchronous transmission types: commanded (RPDO) and answering (TPDO) every n-th SYNC.
     rpdo_transmission_type: int = 1
     tpdo_transmission_type: int = 1
@@ -162,7 +165,7 @@ def _fraction(s: Section, key: str) -> float:
 def _drive(role: str, s: Section) -> DriveRole:
     s.only("command", "feedback", "emcy", "heartbeat", "rpdo_transmission_type", "tpdo_transmission_type")
     command = s.section("command").only("message", "controlword", "setpoint")
-    feedback = s.section("feedback").only("message", "statusword")
+    feedback = s.section("feedback").only("message", "statusword", "actual")
     return DriveRole(
         role=role,
         command_message=command.get("message", str),
@@ -172,6 +175,7 @@ def _drive(role: str, s: Section) -> DriveRole:
         statusword_signal=feedback.get("statusword", str),
         emcy_message=s.get("emcy", str),
         heartbeat_message=s.get("heartbeat", str),
+        actual_signal=feedback.get("actual", str) if "actual" in feedback.values else None,
         rpdo_transmission_type=synchronous_transmission_type(s, "rpdo_transmission_type"),
         tpdo_transmission_type=synchronous_transmission_type(s, "tpdo_transmission_type"),
     )
@@ -203,6 +207,8 @@ def check_bus_map_against_dbc(config: BusMap, top: Section, limits: dict[str, fl
             require_signal(db, d.command_message, d.controlword_signal)
             require_signal(db, d.command_message, d.setpoint_signal)
             require_signal(db, d.feedback_message, d.statusword_signal)
+            if d.actual_signal is not None:
+                require_signal(db, d.feedback_message, d.actual_signal)
             require_signal(db, d.emcy_message, config.emcy_code_signal)
             require_signal(db, d.heartbeat_message, config.nmt_state_signal)
         for ref in list(config.sensors.values()) + list(config.evaluation.values()):

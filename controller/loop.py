@@ -66,16 +66,26 @@ class Trace:
     measured: dict[str, list[float]] = field(default_factory=dict)
     true: dict[str, list[float]] = field(default_factory=dict)
     commands: dict[str, list[float]] = field(default_factory=dict)
+    # The drives' actual values (where the bus map names them) from the cycle's feedback: the
+    # setpoint each drive was applying at the SYNC, so row k + 1 holds what became of row k's command.
+    actuals: dict[str, list[float]] = field(default_factory=dict)
     fresh: list[bool] = field(default_factory=list)
 
-    def append(self, t: float, refs: dict, measured: dict, true: dict, commands: dict, fresh: bool) -> None:
+    def append(self, t: float, refs: dict, measured: dict, true: dict, commands: dict, fresh: bool,
+               actuals: dict | None = None) -> None:
         self.t.append(t)
         self.fresh.append(fresh)
-        for store, values in ((self.references, refs), (self.measured, measured), (self.true, true)):
+        for store, values in ((self.references, refs), (self.measured, measured), (self.true, true),
+                              (self.actuals, actuals or {})):
             for key, value in values.items():
                 store.setdefault(key, []).append(value)
         for key, value in commands.items():
             self.commands.setdefault(key, []).append(value)
+
+    def last_t(self, period_s: float) -> float:
+        """The last row's time (a realtime run that skipped slots has fewer rows than periods);
+        a period before the start for an empty trace."""
+        return self.t[-1] if self.t else -period_s
 
 
 @dataclass
@@ -257,14 +267,26 @@ class ControlLoop:
     def _closed_loop(self, duration_s: float | None = None) -> tuple[Outcome, str]:
         self.law.reset()
         duration_s = self.config.scenario.duration_s if duration_s is None else duration_s
-        n_cycles = round(duration_s / self.period)
+        n_slots = round(duration_s / self.period)
         held: dict[str, float] = {role: 0.0 for role in self.config.drives}
         stale = 0
-        for i in range(n_cycles):
+        first_slot, cycles = self._k, 0
+        # A cycle's time is its slot's on the deadline grid: in realtime a slot the loop was too
+        # late for is skipped, and the plant's time went on (the reference follows it, and the
+        # trace has no row for the slot); in lockstep slot and cycle are one.
+        slot = 0
+        while self._k - first_slot < n_slots:
             if self.should_stop():
                 return Outcome.STOPPED, "stop requested during the scenario"
-            t = i * self.period
-            feedback = self._cycle(lambda fb: self._closed_loop_commands(t, fb, held))
+
+            def commands(fb: CycleFeedback) -> dict[str, tuple[int, float]]:
+                nonlocal slot
+                slot = self._k - first_slot  # the slot this cycle's SYNC went out in
+                return self._closed_loop_commands(slot * self.period, fb, held)
+
+            feedback = self._cycle(commands)
+            cycles += 1
+            t = slot * self.period
             complete = self.bus.is_complete(feedback)
             self._record(t, feedback, held, complete)
             stale = 0 if complete else stale + 1
@@ -273,7 +295,8 @@ class ControlLoop:
                 return outcome
             if self.progress is not None:
                 self.progress(t, duration_s)
-        return Outcome.COMPLETED, f"{n_cycles} closed-loop cycles"
+        skipped = self._k - first_slot - cycles
+        return Outcome.COMPLETED, f"{cycles} closed-loop cycles" + (f" ({skipped} slots skipped)" if skipped else "")
 
     def _lost_or_faulted(self, stale: int, feedback: CycleFeedback) -> tuple[Outcome, str] | None:
         if self.bus.codec.bus_fault is not None:
@@ -343,7 +366,8 @@ class ControlLoop:
     def _record(self, t: float, feedback: CycleFeedback, held: dict[str, float], fresh: bool) -> None:
         measured = {role: feedback.sensors.get(role, NAN) for role in self.config.sensors}
         true = {role: feedback.evaluation.get(role, NAN) for role in self.config.evaluation}
-        self.trace.append(t, self.reference(t), measured, true, dict(held), fresh)
+        actuals = {role: feedback.actuals.get(role, NAN) for role, d in self.config.drives.items() if d.actual_signal}
+        self.trace.append(t, self.reference(t), measured, true, dict(held), fresh, actuals)
 
     # ---- one cycle -----------------------------------------------------------------
 

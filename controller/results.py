@@ -108,6 +108,7 @@ def write_trace_csv(trace: Trace, path: str | Path) -> None:
         + [(f"measured_{k}", v) for k, v in trace.measured.items()]
         + [(f"true_{k}", v) for k, v in trace.true.items()]
         + [(f"command_{k}", v) for k, v in trace.commands.items()]
+        + [(f"actual_{k}", v) for k, v in trace.actuals.items()]
         + [("fresh", [int(f) for f in trace.fresh])]
     )
     write_columns_csv(columns, path)

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Callable
 
 import can
+import numpy as np
 import pytest
 
 from canwire.codec import BusCodec
@@ -254,6 +255,48 @@ def test_clean_lockstep_run_completes_disabled_and_on_target(make_rig, controlle
     # No frame errors on either side.
     assert report["frames"]["errors"] == {}
     assert dict(rig.controller_bus.codec.stats.errors) == {}
+
+
+class SteppedClock:
+    """A realtime loop's clock that moves only when the loop sleeps, or when a test makes the
+    process late (`stall`): which slots a run skips is then exact."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.now += max(seconds, 0.0)
+
+    def stall(self, seconds: float) -> None:
+        self.now += seconds
+
+
+def test_a_realtime_slot_the_loop_is_late_for_is_skipped_and_the_run_keeps_the_slot_time(make_rig, controller_config) -> None:
+    """A realtime loop away 3.5 periods after the cycle at 0.1 s: the next two slots are
+    skipped, the reference and the trace go on at the slots' times (the plant's time went on),
+    and the run ends at its duration with two rows fewer, saying so."""
+    rig = make_rig()
+    period = controller_config.timing.period_s
+    clock = SteppedClock()
+
+    def stall_once(t: float, _duration: float) -> None:
+        if abs(t - 0.1) < 1e-9:
+            clock.stall(3.5 * period)
+
+    loop = ControlLoop(controller_config, rig.controller_bus, rig.law, step_reference(controller_config.scenario),
+                       Pacing.REALTIME, clock=clock, sleep=clock.sleep, progress=stall_once)
+    run = loop.run()
+    rig.stop_emulator()
+
+    n_slots = round(DURATION_S / period)
+    assert run.outcome is Outcome.COMPLETED, run.reason
+    assert run.reason == f"{n_slots - 2} closed-loop cycles (2 slots skipped)"
+    slots = np.round(np.asarray(run.trace.t) / period).astype(int)
+    assert slots.tolist() == [k for k in range(n_slots) if k not in (101, 102)]
+    assert run.timing.skipped_slots == 2 and run.trace.last_t(period) == pytest.approx((n_slots - 1) * period)
 
 
 def test_true_and_measured_x_are_the_same_sample(make_rig) -> None:

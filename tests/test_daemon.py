@@ -150,7 +150,7 @@ def test_a_hold_lost_while_the_report_is_written_leaves_the_job_done_then_reconn
     with DaemonPair(tmp_path, controller_args=realtime, emulator_args=realtime) as pair:
         pair.host.wait_ready()
         counter = pair.host.send("step", L_fx=0.0, duration=0.4)
-        ending = wait_for_any_line(tmp_path / "controller.log", ("job completed: 100 closed-loop cycles",
+        ending = wait_for_any_line(tmp_path / "controller.log", ("job completed: ",
                                                                   "job feedback_lost:"), 60.0)
         if ending != 0:  # the loop was lost inside the job: not this case
             pytest.skip("the machine did not hold 250 Hz realtime through the step")

@@ -25,7 +25,9 @@ from controller.identification.estimate import (
 )
 from controller.identification.excitation import Multisine, log_frequency_grid
 from controller.rigs.fine_stage.identification import excitation_reference, EXCITE, IdentificationLaw
-from controller.rigs.fine_stage.identification import config_at, stabiliser
+from controller.rigs.fine_stage.identification import config_at, experiment_from_trace, stabiliser
+from controller.identification.run import applied_setpoints, on_slot_grid
+from controller.loop import Trace
 from controller.rigs.fine_stage.law import build_decoupler
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -167,6 +169,106 @@ def test_closed_loop_indirect_estimate_is_right_where_the_naive_one_is_not(contr
         freqs, T, N,
     ).G[:, 0, 0]
     assert np.max(np.abs(20 * np.log10(np.abs(naive / expected[:, 1, 0])))) > 3.0
+
+
+# ---- realtime: the slots the loop skipped, the commands that came late ---------------------
+
+DRIVES = ("f_x1", "f_x2", "tau_y")
+
+
+def realtime_trace(p, L_fx, decoupler, reference, n_slots, skipped=(), late=()) -> Trace:
+    """A trace as the open-loop identification records it in realtime, from the sampled plant
+    driven by what drives in cyclic synchronous mode applied: a command sent in slot j takes
+    effect at the SYNC of slot j + 1; one that came after that SYNC (`late`) waits for the next
+    and is superseded there by its successor; a skipped slot has no SYNC, so no row, and the
+    drives hold. Each row's actual values are what the drives applied from its SYNC on."""
+    A, B, C = coupled_state_space(p, L_fx)
+    Ad, Bd, _, n_delay = discretize_with_delay(A, B, T, 0.0)
+    assert n_delay == 0
+    x, applied = np.zeros(A.shape[0]), np.zeros(3)
+    pending = arriving_late = None
+    trace = Trace()
+    for j in range(n_slots):
+        if j not in skipped:
+            if pending is not None:  # the SYNC: the drives take the latest command received
+                applied, pending = pending, None
+            pending, arriving_late = arriving_late, None
+            refs = reference(j * T)
+            sent = np.array(decoupler.apply(refs[EXCITE["f_x"]], refs[EXCITE["tau_y"]]))  # the open-loop law
+            trace.append(j * T, refs, dict(zip(OUTPUTS, C @ x)), {}, dict(zip(DRIVES, sent)), True, dict(zip(DRIVES, applied)))
+            if j in late:
+                arriving_late = sent
+            else:
+                pending = sent
+        elif arriving_late is not None:
+            pending, arriving_late = arriving_late, None
+        x = Ad @ x + Bd @ np.array(decoupler.efforts(*applied))
+    return trace
+
+
+def realtime_errors(controller_config, ident, traces_of) -> tuple[float, float]:
+    """The worst dB and degree errors against the model over the issue's band (1-100 Hz)."""
+    cfg = config_at(controller_config, ident, 0.051)
+    decoupler = build_decoupler(cfg)
+    n_slots = round(ident.experiment_s / T)
+    traces = [traces_of(decoupler, excitation_reference(name, ident.excitation(name)), n_slots) for name in INPUTS]
+    fr, _ = estimate_over_windows(
+        lambda window: [experiment_from_trace(trace, name, decoupler, window) for trace, name in zip(traces, INPUTS)],
+        ident.windows(T), T, N)
+    ratio = (fr.G / sampled_response(controller_config.model, 0.051, T, T, fr.freqs_hz))[fr.freqs_hz <= TOLERANCE.f_max_hz]
+    return np.abs(20 * np.log10(np.abs(ratio))).max(), np.abs(np.degrees(np.angle(ratio))).max()
+
+
+def test_realtime_skipped_slots_and_late_commands_leave_the_estimate_on_the_model(controller_config, ident):
+    """A realtime run whose loop skipped 1 % of its slots (no SYNC: the plant's time went on)
+    and whose commands came after their SYNC in 1 % of them (the drives applied the previous
+    one longer): put on the slot grid, with the drives' actual values as the plant inputs, the
+    estimate holds the issue's tolerance (measured: 0.11 dB, 1.6 deg; 0.04 dB, 0.2 deg to 50 Hz).
+    Taking the rows as consecutive samples and the commands as applied (the analysis before)
+    misses it by far on the same data (6.1 dB, 60 deg; 3.6 dB, 21 deg to 50 Hz)."""
+    rng = np.random.default_rng(3)
+    n_slots = round(ident.experiment_s / T)
+    events = rng.choice(np.arange(1, n_slots - 1), size=2 * n_slots // 100, replace=False)
+    skipped, late = set(events[:n_slots // 100].tolist()), set(events[n_slots // 100:].tolist())
+    p = controller_config.model
+
+    def on_grid(decoupler, reference, n):
+        return on_slot_grid(realtime_trace(p, 0.051, decoupler, reference, n, skipped, late), T, n, reference)
+
+    db, deg = realtime_errors(controller_config, ident, on_grid)
+    assert db <= TOLERANCE.max_db and deg <= TOLERANCE.max_deg, (db, deg)
+
+    def as_before(decoupler, reference, n):  # consecutive rows, commands as applied, as long as the window
+        trace = realtime_trace(p, 0.051, decoupler, reference, n + len(skipped), skipped, late)
+        trace.actuals = {}
+        trace.references = {key: [reference(k * T)[key] for k in range(len(trace.t))] for key in trace.references}
+        return trace
+
+    db, deg = realtime_errors(controller_config, ident, as_before)
+    assert db > TOLERANCE.max_db and deg > TOLERANCE.max_deg, (db, deg)
+
+
+def test_slot_grid_holds_commands_and_actuals_and_leaves_the_measurements_missing():
+    trace = Trace()
+    for slot in (0, 1, 3):  # slot 2 skipped
+        trace.append(slot * T, {"e": float(slot)}, {"y": 10.0 + slot}, {}, {"d": 20.0 + slot}, True, {"d": 30.0 + slot})
+    grid = on_slot_grid(trace, T, 4, lambda t: {"e": round(t / T) + 0.5})
+    assert grid.t == [0.0, T, 2 * T, 3 * T] and grid.fresh == [True, True, False, True]
+    assert grid.references["e"] == [0.5, 1.5, 2.5, 3.5]  # the run's reference at every slot
+    assert grid.measured["y"][:2] == [10.0, 11.0] and np.isnan(grid.measured["y"][2]) and grid.measured["y"][3] == 13.0
+    assert grid.commands["d"] == [20.0, 21.0, 21.0, 23.0] and grid.actuals["d"] == [30.0, 31.0, 31.0, 33.0]
+    complete = Trace()
+    complete.append(0.0, {}, {}, {}, {}, True)
+    assert on_slot_grid(complete, T, 1, lambda t: {}) is complete
+
+
+def test_applied_setpoints_are_the_next_rows_actual_values_the_command_where_none_came():
+    trace = Trace()
+    for k, actual in enumerate([0.0, 1.0, np.nan, 2.0]):  # row 2's feedback lost
+        trace.append(k * T, {}, {}, {}, {"d": float(k + 1), "no_actual": -1.0}, True, {"d": actual})
+    applied, lost = applied_setpoints(trace, slice(0, 4))
+    assert applied["d"].tolist() == [1.0, 2.0, 2.0, 4.0]  # row 1 from row 2's command, row 3 the run's last
+    assert applied["no_actual"].tolist() == [-1.0] * 4 and lost == 1
 
 
 def test_fill_gaps_interpolates_and_counts():

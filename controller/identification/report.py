@@ -86,7 +86,18 @@ def common_report(
         # realtime: cycles whose commands went out after the next SYNC was due (a loop delay of
         # more than a period, which the model's delay does not stand for)
         "deadline_misses": sum(r.timing.deadline_misses for item in identified for r in item.runs),
+        # realtime: the sampling instants are the SYNCs' arrivals, so their timing is the sampled
+        # sequence's: a skipped slot shifts every later sample a period, lateness jitters each one
+        "skipped_slots": sum(r.timing.skipped_slots for item in identified for r in item.runs),
+        "sync_lateness_us": _lateness_percentiles([r.timing for item in identified for r in item.runs]),
     }
+
+
+def _lateness_percentiles(timings: list) -> dict[str, float] | None:
+    lateness = np.concatenate([np.asarray(t.sync_lateness_s, dtype=float) for t in timings]) if timings else np.empty(0)
+    if lateness.size == 0:  # lockstep: no deadlines
+        return None
+    return {f"p{q}": float(np.percentile(lateness, q) * 1e6) for q in (50, 99)} | {"max": float(lateness.max() * 1e6)}
 
 
 def with_model_delay(config: BusMap, delay_s: float | None) -> BusMap:

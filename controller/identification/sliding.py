@@ -29,7 +29,7 @@ from controller.identification.config import ExcitationPlan
 from controller.identification.estimate import Experiment, FrequencyResponse, estimate_over_windows, fill_gaps
 from controller.identification.excitation import Multisine, SteppedSine
 from controller.identification.report import common_report, summary, write_csv
-from controller.identification.run import Identified, IdentificationFailed, progress_logger
+from controller.identification.run import Identified, IdentificationFailed, applied_setpoints, on_slot_grid, progress_logger
 from controller.loop import ControlLoop, Outcome, Trace
 
 
@@ -78,18 +78,20 @@ def identify_sliding(config: BusMap, plan: ExcitationPlan, experiment: SlidingEx
     """Every drive's experiment through the bus, then G from the increments (module docstring)."""
     period = config.timing.period_s
     run_config = replace(config, scenario=replace(config.scenario, duration_s=plan.experiment_s))
-    runs = []
+    runs, traces = [], []
     for drive in experiment.drives:
         law = SlidingExcitationLaw(experiment.drives, drive, experiment.bias[drive], experiment.command_steps[drive])
-        loop = ControlLoop(run_config, bus, law, excitation_reference(experiment.drives, drive, plan.excitation(drive)),
+        reference = excitation_reference(experiment.drives, drive, plan.excitation(drive))
+        loop = ControlLoop(run_config, bus, law, reference,
                            pacing, should_stop=should_stop, progress=progress_logger(plan, experiment.label(drive)))
         run = loop.run()
         if run.outcome is not Outcome.COMPLETED:
             raise IdentificationFailed(run.outcome, run.reason)
         runs.append(run)
+        traces.append(on_slot_grid(run.trace, period, round(plan.experiment_s / period), reference))
     increments, gaps = estimate_over_windows(
-        lambda window: [experiment_from_trace(run.trace, experiment, drive, window)
-                        for run, drive in zip(runs, experiment.drives)],
+        lambda window: [experiment_from_trace(trace, experiment, drive, window)
+                        for trace, drive in zip(traces, experiment.drives)],
         plan.windows(period), period, round(plan.multisine_period_s / period),
     )
     return Identified(0.0, positions_from_increments(increments, period), runs, gaps)
@@ -97,10 +99,10 @@ def identify_sliding(config: BusMap, plan: ExcitationPlan, experiment: SlidingEx
 
 def experiment_from_trace(trace: Trace, experiment: SlidingExperiment, excited_drive: str,
                           window: slice) -> tuple[Experiment, int]:
-    """One analysed window: excitation, commands sent, and the position increments (the sample
-    before the window is kept, so that the first increment is inside it)."""
-    inputs = {drive: np.asarray(trace.commands[drive], dtype=float)[window] for drive in experiment.drives}
-    outputs, missing = {}, 0
+    """One analysed window: excitation, the setpoints as the drives applied them, and the position
+    increments (the sample before the window is kept, so that the first increment is inside it)."""
+    inputs, missing = applied_setpoints(trace, window, experiment.drives)
+    outputs = {}
     for position in experiment.outputs:
         filled, gaps = fill_gaps(np.asarray(trace.measured[position], dtype=float)[window.start - 1:window.stop])
         outputs[position] = np.diff(filled)

@@ -39,7 +39,7 @@ def _teleoperate(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
     duration = p["duration"] or config.scenario.duration_s
     law = BilateralLaw(config)
     run = ctx.closed_loop(law, _no_reference, duration)
-    last_t = (len(run.trace.t) - 1) * config.timing.period_s
+    last_t = run.trace.last_t(config.timing.period_s)
 
     def report() -> tuple[bool, str, dict]:
         results = {"rig": "backlash_pair", "configuration": config.configuration,

@@ -71,7 +71,7 @@ def _step(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
 
     duration = p["duration"] or scenario.duration_s
     run = ctx.closed_loop(law, reference, duration)
-    last_t = (len(run.trace.t) - 1) * config.timing.period_s
+    last_t = run.trace.last_t(config.timing.period_s)
 
     def report() -> tuple[bool, str, dict]:
         results = {"rig": "dual_stage", **common_results(config, ctx.pacing, run, ctx.bus), "design": law.design(),
@@ -101,7 +101,7 @@ def _move(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
     law = _continued(ctx, config)
     duration = p["duration"] or config.scenario.duration_s
     run = ctx.closed_loop(law, _constant(target), duration)  # point to point: each drive at its own speed
-    last_t = (len(run.trace.t) - 1) * config.timing.period_s
+    last_t = run.trace.last_t(config.timing.period_s)
     inner = _inner(law)
 
     def report() -> tuple[bool, str, dict]:
@@ -176,7 +176,7 @@ def _circle(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
         return {"x": radius * math.cos(angle), "y": radius * math.sin(angle), "alpha": p["alpha"]}
 
     run = ctx.closed_loop(law, reference, (p["duration"] or scenario.duration_s) + lap_s)
-    last_t = (len(run.trace.t) - 1) * config.timing.period_s
+    last_t = run.trace.last_t(config.timing.period_s)
 
     def report() -> tuple[bool, str, dict]:
         results = {"rig": "dual_stage", **common_results(config, ctx.pacing, run, ctx.bus), "design": inner.design(),

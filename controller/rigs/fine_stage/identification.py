@@ -28,7 +28,7 @@ from controller.identification.estimate import Experiment, estimate_over_windows
 from controller.identification.excitation import Multisine, SteppedSine
 from controller.fidelity import fidelity_case
 from controller.identification.report import common_report, summary, with_model_delay, write_csv
-from controller.identification.run import Identified, IdentificationFailed, progress_logger
+from controller.identification.run import Identified, IdentificationFailed, applied_setpoints, on_slot_grid, progress_logger
 from controller.rig import Identification, StopRequested
 from controller.laws.decoupling import Decoupler
 from controller.laws.pid import DiscretePid
@@ -139,30 +139,33 @@ def identify(
 ) -> Identified:
     cfg = config_at(config, ident, L_fx)
     decoupler = build_decoupler(cfg)
-    runs = []
+    period = cfg.timing.period_s
+    runs, traces = [], []
     for excited in INPUTS:
         law = IdentificationLaw(decoupler, stabiliser(cfg, decoupler) if ident.closed_loop else None)
+        reference = excitation_reference(excited, ident.excitation(excited))
         loop = ControlLoop(
-            cfg, bus, law, excitation_reference(excited, ident.excitation(excited)), pacing,
+            cfg, bus, law, reference, pacing,
             should_stop=should_stop, progress=progress_logger(ident, f"L_fx = {L_fx:.3f} m, exciting {excited}"),
         )
         run = loop.run()
         if run.outcome is not Outcome.COMPLETED:
             raise IdentificationFailed(run.outcome, run.reason)
         runs.append(run)
-    period = cfg.timing.period_s
+        traces.append(on_slot_grid(run.trace, period, round(ident.experiment_s / period), reference))
     response, gaps = estimate_over_windows(
-        lambda window: [experiment_from_trace(run.trace, excited, decoupler, window) for run, excited in zip(runs, INPUTS)],
+        lambda window: [experiment_from_trace(trace, excited, decoupler, window) for trace, excited in zip(traces, INPUTS)],
         ident.windows(period), period, round(ident.multisine_period_s / period),
     )
     return Identified(L_fx, response, runs, gaps)
 
 
 def experiment_from_trace(trace: Trace, excited: str, decoupler: Decoupler, window: slice) -> tuple[Experiment, int]:
-    """One analysed window of a run: excitation, plant inputs (from the setpoints sent), outputs."""
-    c = {role: np.asarray(v, dtype=float)[window] for role, v in trace.commands.items()}
-    f_x, tau_y = decoupler.efforts(c["f_x1"], c["f_x2"], c["tau_y"])  # what the drives were told
-    outputs, missing = {}, 0
+    """One analysed window of a run: excitation, plant inputs (the setpoints as the drives applied
+    them), outputs; and the samples filled in (missing outputs, actual values the command stood in for)."""
+    c, missing = applied_setpoints(trace, window)
+    f_x, tau_y = decoupler.efforts(c["f_x1"], c["f_x2"], c["tau_y"])
+    outputs = {}
     for name in OUTPUTS:
         outputs[name], gaps = fill_gaps(np.asarray(trace.measured[name], dtype=float)[window])
         missing += gaps

@@ -109,7 +109,7 @@ def _run_step(ctx: JobContext, cfg: ControllerConfig, law, x0: float, step_at_s:
         return {"x_m": target if t >= step_at_s else x0, "theta_y": 0.0}
 
     run = ctx.closed_loop(law, reference, cfg.scenario.duration_s)
-    last_t = (len(run.trace.t) - 1) * cfg.timing.period_s
+    last_t = run.trace.last_t(cfg.timing.period_s)
     return run, (law, lambda t: {"x_m": target, "theta_y": 0.0}, last_t)
 
 

@@ -92,7 +92,7 @@ def _circle(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
     law = ContouringLaw(cfg)
     run = ctx.closed_loop(law, reference, cfg.scenario.duration_s)
     end = reference(cfg.scenario.duration_s)
-    last_t = (len(run.trace.t) - 1) * cfg.timing.period_s
+    last_t = run.trace.last_t(cfg.timing.period_s)
 
     def report() -> tuple[bool, str, dict]:
         results = build_contour_results(cfg, ctx.pacing, replace(run, trace=_shifted(run.trace, origin)), ctx.bus, law)
@@ -131,7 +131,7 @@ def _move(ctx: JobContext, p: dict[str, Any]) -> JobOutcome:
                "final_error_m": errors}
     verdict = (f"move to ({p['x'] * 1e3:g}, {p['y'] * 1e3:g}) mm: final error x {errors['x_m'] * 1e6:.0f} um, "
                f"y {errors['y_m'] * 1e6:.0f} um (measured)")
-    last_t = (len(run.trace.t) - 1) * cfg.timing.period_s
+    last_t = run.trace.last_t(cfg.timing.period_s)
     return JobOutcome(True, verdict, results, hold=(law, lambda t: target, last_t))
 
 
