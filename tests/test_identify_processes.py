@@ -112,10 +112,9 @@ def test_stepped_sine_identification_through_the_bus_meets_the_tolerance(tmp_pat
 # both busy-polling and the drives in cyclic synchronous mode (a setpoint takes effect at the
 # next SYNC: the loop delay is the model's one period whatever a command's arrival jitter).
 # Checked up to: at 250 Hz, where a +-1 ms jitter of the realtime loop delay costs < 4 deg; at
-# 1 kHz, where the few commands that come a period late (the precondition allows 1 % of the
-# cycles) shift the phase by a few degrees at most (each shifts its cycle's input by 360 f T:
-# 18 deg at 50 Hz; measured with 0.44 % late: the worst pair's error grew from 1.9 deg at 46 Hz
-# to 6.4 deg at 100 Hz).
+# 1 kHz, 50 Hz: there the lost answers' interpolated samples (about 1 % of the cycles) and the
+# sampling jitter leave the small cross term theta_y/f_x within 0.17 dB / 2.2 deg in six runs
+# (README "Identification"); above it they cost up to 2.4 dB / 12 deg at single lines.
 REALTIME_RATES = {
     "250Hz": {"period_s": 0.004, "config": "identify_250hz.toml", "emulator": "emulator.toml", "flags": (),
               "checked_max_hz": 10.0},
