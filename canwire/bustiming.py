@@ -116,6 +116,10 @@ class BusTimeline:
         bisect.insort(pending, (rank, next(self._order), release_s, key, frame.arbitration_id, duration_s))
         return replaced
 
+    def withdraw(self, key: Hashable) -> None:
+        """The waiting frame `key` never gets the wire (its sender gave up on it)."""
+        self._pending = [entry for entry in self._pending if entry[3] != key]
+
     @property
     def pending(self) -> int:
         return len(self._pending)

@@ -137,18 +137,53 @@ class LockstepBus:
         self._applied: list[tuple[float, Any]] = []  # commands on the wire, not yet handed out
         self._cycle_sync_t = 0.0
         self._sequence = 0
+        self._babblers: dict[str, tuple[can.Message, float]] = {}  # name -> (its frame, when it stops)
+        # Frames the transport gets only once the modelled wire has carried them (a babbler's;
+        # an answer that did not get the wire before the next SYNC), in wire order.
+        self._carried: list[tuple[str, can.Message]] = []
+        self._held_back: dict[tuple, can.Message] = {}  # answers waiting on the wire for the transport
 
-    def on_sync(self, frame: can.Message, t_sync: float) -> list[tuple[float, Any]]:
-        """SYNC at its nominal instant; the wire up to its end. Returns (apply time, command)
-        for every command that has gone on the wire since the last SYNC (deferred: none)."""
+    def babble(self, name: str, frame: can.Message, at_s: float, end_s: float) -> None:
+        """A babbling node: from at_s to end_s its frame waits again as soon as the last one has
+        ended, so it takes every arbitration its identifier wins (frames below it in priority
+        get the wire only when it stops) and all the idle time. Not deferred: the commands then
+        take effect when the wire has carried them."""
+        if self.deferred:
+            raise ValueError("a babbling node breaks the next-SYNC guarantee: the model cannot be deferred")
+        self._babblers[name] = (frame, end_s)
+        self._queue(name, frame, at_s)
+
+    @property
+    def babbling(self) -> bool:
+        return bool(self._babblers)
+
+    def take_carried(self) -> list[tuple[str, can.Message]]:
+        """The frames for the transport that the wire has carried since the last call, in wire
+        order, by name: a babbler's, and answers placed late (`on_answers` returned them)."""
+        carried, self._carried = self._carried, []
+        return carried
+
+    def on_sync(self, frame: can.Message, t_sync: float) -> tuple[bool, list[tuple[float, Any]]]:
+        """SYNC at its nominal instant; the wire up to its end. Returns whether it reached the
+        nodes, and (apply time, command) for every command that has gone on the wire since the
+        last SYNC that did (deferred: always, and none)."""
         if self.deferred:
             self._backlog.append((self._place_sync, (frame, t_sync)))
-            return []
+            return True, []
         return self._place_sync(frame, t_sync)
 
     def on_answers(self, needed: Iterable[tuple[str, can.Message]], others: Iterable[tuple[str, can.Message]] = ()) -> None:
         """The nodes' answers to the SYNC: `needed` are those the controller's law waits for."""
         self._call(self._place_answers, list(needed), list(others))
+
+    def place_answers_first(self, needed: list[tuple[str, can.Message]]) -> list[tuple[str, can.Message]]:
+        """With a babbler: the answers placed before the transport gets them; returns those the
+        wire carried before the next SYNC. The others wait on the wire and reach the transport
+        from `take_carried` once they have gone, or never, replaced by their node's next ones."""
+        held = self._place_answers(needed, [])
+        self._held_back.update(held)
+        held_frames = {id(frame) for frame in held.values()}
+        return [(name, frame) for name, frame in needed if id(frame) not in held_frames]
 
     def on_command(self, name: str, frame: can.Message, command: Any) -> None:
         """A command from the controller: released with the cycle's commands; it takes effect once
@@ -171,26 +206,43 @@ class LockstepBus:
         else:
             place(*args)
 
-    def _place_sync(self, frame: can.Message, t_sync: float) -> list[tuple[float, Any]]:
+    def _place_sync(self, frame: can.Message, t_sync: float) -> tuple[bool, list[tuple[float, Any]]]:
+        """A SYNC that loses every arbitration for a period from its first chance at the wire (a
+        babbler of higher priority holds it) never reaches the nodes: the producer's next SYNC
+        replaces it. No cyclic frame outranks SYNC, so without a babbler every SYNC goes. The
+        commands that went on the wire meanwhile take effect at the first SYNC that reaches them."""
         self._sync_key = self._queue("SYNC", frame, t_sync)
-        while (sent := self._commit_next()).key != self._sync_key:
-            pass
+        give_up_at = max(self.timeline.next_start_s(), t_sync) + self.period_s
+        while True:
+            if self.timeline.next_start_s() >= give_up_at:
+                self.timeline.withdraw(self._sync_key)
+                self.stats.lost["SYNC"] += 1
+                return False, []
+            sent = self._commit_next()
+            if sent.key == self._sync_key:
+                break
         self._cycle_sync_t = t_sync
         self._answers_release_s = sent.end_s
         self.stats.note_sync(t_sync, sent)
         applied, self._applied = self._applied, []
-        return applied
+        return True, [(max(apply_t, t_sync), command) for apply_t, command in applied]
 
-    def _place_answers(self, needed: list[tuple[str, can.Message]], others: list[tuple[str, can.Message]]) -> None:
-        keys = {self._queue(name, frame, self._answers_release_s) for name, frame in needed}
+    def _place_answers(self, needed: list[tuple[str, can.Message]],
+                       others: list[tuple[str, can.Message]]) -> dict[tuple, can.Message]:
+        """Returns the needed answers that could not start before the next SYNC, by key."""
+        waiting = {self._queue(name, frame, self._answers_release_s): frame for name, frame in needed}
         for name, frame in others:
             self._queue(name, frame, self._answers_release_s)
-        last_end = self._answers_release_s
-        while keys:
+        last_end, next_sync = self._answers_release_s, self._cycle_sync_t + self.period_s
+        while waiting and self.timeline.next_start_s() < next_sync:
             sent = self._commit_next()
-            keys.discard(sent.key)
+            waiting.pop(sent.key, None)
             last_end = max(last_end, sent.end_s)
-        self._commands_release_s = last_end + self.compute_s
+        # Answers that cannot start before the next SYNC (frames of higher priority hold the
+        # wire) wait there, to go later or be replaced by their node's next ones; the
+        # controller's window has closed without them, and its commands go at the next SYNC.
+        self._commands_release_s = next_sync if waiting else last_end + self.compute_s
+        return waiting
 
     def _place_command(self, name: str, frame: can.Message, command: Any) -> None:
         # Whatever starts before the commands' release does so whatever they are: put it on the
@@ -215,6 +267,7 @@ class LockstepBus:
         key = (name, self._sequence)
         replaced = self.timeline.queue(key, frame, release_s)
         if replaced is not None:  # its node's newer frame took its place: a command so lost never applies
+            self._held_back.pop(replaced, None)  # an answer so lost never reaches the transport
             if self._waiting_commands.pop(replaced, None) is not None and self.deferred:
                 self._break_guarantee(f"{replaced[0]} lost on the modelled bus")
             self.stats.lost[replaced[0]] += 1
@@ -231,6 +284,13 @@ class LockstepBus:
 
     def _note(self, sent: Transmission) -> None:
         self.stats.note(sent)
+        if sent.key[0] in self._babblers:
+            frame, end_s = self._babblers[sent.key[0]]
+            self._carried.append((sent.key[0], frame))
+            if sent.end_s < end_s:
+                self._queue(sent.key[0], frame, sent.end_s)
+        elif sent.key in self._held_back:
+            self._carried.append((sent.key[0], self._held_back.pop(sent.key)))
         if sent.key in self._waiting_commands:
             command, answered_sync_t = self._waiting_commands.pop(sent.key)
             apply_t = self.sync_instant_at_or_after(sent.end_s)
@@ -258,6 +318,12 @@ class RealtimeBus:
         self.stats = BusStats(period_s)
         self._backlog: list[tuple[str, can.Message, float]] = []
         self._sequence = 0
+        self._babblers: dict[str, tuple[can.Message, float]] = {}
+
+    def babble(self, name: str, frame: can.Message, at_s: float, end_s: float) -> None:
+        """A babbling node, as on the lockstep model: its frame waits again as each one ends."""
+        self._babblers[name] = (frame, end_s)
+        self._place(name, frame, at_s)
 
     def note(self, name: str, frame: can.Message, t: float) -> None:
         self._backlog.append((name, frame, t))
@@ -273,17 +339,26 @@ class RealtimeBus:
         count = len(self._backlog) if at_most is None else min(at_most, len(self._backlog))
         todo, self._backlog = self._backlog[:count], self._backlog[count:]
         for name, frame, t in todo:
-            for sent in self.timeline.commit_until(t):  # what started before it, whatever it is
-                self.stats.note(sent)
-            self._sequence += 1
-            replaced = self.timeline.queue((name, self._sequence), frame, t)
-            if replaced is not None:
-                self.stats.lost[replaced[0]] += 1
+            while (start := self.timeline.next_start_s()) is not None and start < t:  # what started before it
+                self._note(self.timeline.commit_next())
+            self._place(name, frame, t)
+
+    def _place(self, name: str, frame: can.Message, t: float) -> None:
+        self._sequence += 1
+        replaced = self.timeline.queue((name, self._sequence), frame, t)
+        if replaced is not None:
+            self.stats.lost[replaced[0]] += 1
+
+    def _note(self, sent: Transmission) -> None:
+        self.stats.note(sent)
+        babbler = self._babblers.get(sent.key[0])
+        if babbler is not None and sent.end_s < babbler[1]:
+            self._place(sent.key[0], babbler[0], sent.end_s)
 
     def report(self) -> dict:
         self.catch_up()
         while self.timeline.pending:
-            self.stats.note(self.timeline.commit_next())
+            self._note(self.timeline.commit_next())
         return {"bus": self.timeline.spec.describe(), "placed_at": "where the emulator met each frame",
                 **self.stats.report()}
 

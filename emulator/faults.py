@@ -24,7 +24,7 @@ from __future__ import annotations
 import random
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import can
 
@@ -40,6 +40,7 @@ KINDS: dict[str, tuple[str, dict[str, tuple[type, Any]]]] = {
     "corrupt": ("message", {"fraction": (float, 1.0)}),
     "delay": ("message", {"delay_s": (float, None), "jitter_s": (float, 0.0)}),
     "error_frames": ("bus", {"every_n_syncs": (int, 1)}),
+    "babbling": ("bus", {"id": (int, None), "length": (int, 8)}),
     "sensor_bias": ("sensor", {"value": (float, None)}),
     "sensor_noise": ("sensor", {"std": (float, None)}),
     "sensor_stuck": ("sensor", {}),
@@ -54,9 +55,13 @@ TIME_GUARD_S = 1e-9
 PLANT_EVENTS = {"load_disturbance": "load", "parameter_change": "parameter"}  # fault -> the rig's event kind
 # Faults that last: lost counts are an encoder's permanent offset, a drive fault lasts until a
 # fault reset; neither takes a duration. A node that goes bus-off comes back (CAN's recovery):
-# one that stays away is a silent node.
+# one that stays away is a silent node. A babbling node stops: one that never did would hold
+# the modelled wire for good (below its identifier nothing would ever be sent again).
 WITHOUT_DURATION = ("lost_counts", "drive_fault")
-WITH_DURATION = ("bus_off",)
+WITH_DURATION = ("bus_off", "babbling")
+BABBLE_BYTE = 0xAA  # a babbler's payload: the same frame again and again (CHOSEN: alternating bits)
+CLASSIC_LENGTHS = range(9)
+FD_LENGTHS = (*range(9), 12, 16, 20, 24, 32, 48, 64)
 
 
 @dataclass
@@ -126,9 +131,32 @@ def _fault(index: int, s: Section, config: EmulatorConfig, seed: int) -> Fault:
             RIGS[config.rig].rig_class.check_parameter(config, target, values["value"])
         except ValueError as exc:
             raise s.error("value", str(exc)) from None
+    if kind == "babbling":
+        _check_babbler(s, config, values)
     if kind == "drive_fault" and not 0 < values["error_code"] <= 0xFFFF:
         raise s.error("error_code", f"must be a CiA 301 error code, 0x0001-0xffff, got {values['error_code']!r}")
     return Fault(index, kind, target, at_s, end_s, values, random.Random(seed * 1009 + index))
+
+
+def _check_babbler(s: Section, config: EmulatorConfig, values: dict[str, Any]) -> None:
+    """An 11-bit identifier (NMT's 0 included: a babbler is anyone), a frame the rig's bus can carry."""
+    if not 0 <= values["id"] <= 0x7FF:
+        raise s.error("id", f"must be an 11-bit CAN identifier, 0x000-0x7ff, got {values['id']!r}")
+    lengths = FD_LENGTHS if config.bus.fd else CLASSIC_LENGTHS
+    if values["length"] not in lengths:
+        raise s.error("length", f"a {config.bus.describe()} frame has {', '.join(map(str, lengths))} bytes, got {values['length']!r}")
+
+
+def babbler_name(fault: Fault) -> str:
+    """How the bus model and the reports name a babbling node."""
+    return f"babbling[{fault.index}]"
+
+
+def babble_frame(fault: Fault, fd: bool) -> can.Message:
+    """The frame a babbling node sends again and again (FD where the bus is, with a fast data phase)."""
+    length = fault.parameters["length"]
+    return can.Message(arbitration_id=fault.parameters["id"], data=bytes([BABBLE_BYTE] * length), is_extended_id=False,
+                       is_fd=fd, bitrate_switch=fd)
 
 
 def _targets(config: EmulatorConfig, target_kind: str) -> tuple[str, ...]:
@@ -170,6 +198,8 @@ class FaultPlayer:
         self._off_nodes = [(f, node_of[f.target]) for f in faults if f.kind == "bus_off"]
         self._node_of = node_of
         self._error_frames = [f for f in faults if f.kind == "error_frames"]
+        self.babblers = [f for f in faults if f.kind == "babbling"]
+        self._babbled_to = {f.index: f.at_s for f in self.babblers}  # realtime: each babbler's frames sent up to
 
     def frame_out(self, message: str, frame: can.Message, t: float) -> can.Message | None:
         """The frame as it leaves (None: dropped, or its node silent)."""
@@ -205,6 +235,19 @@ class FaultPlayer:
         for fault in due:
             fault.hits += 1
         return len(due)
+
+    def babble_due(self, t: float, wire_s: Callable[[Fault], float]) -> list[tuple[Fault, int]]:
+        """Realtime: each babbler's frames due from its last ones to t, one per frame time on
+        the rig's bus (`wire_s`: a babbler's frame time), counted as its hits."""
+        due = []
+        for fault in self.babblers:
+            frame_s = wire_s(fault)
+            frames = int((min(t, fault.end_s) - self._babbled_to[fault.index]) / frame_s)
+            if frames > 0:
+                self._babbled_to[fault.index] += frames * frame_s
+                fault.hits += frames
+                due.append((fault, frames))
+        return due
 
     def sensor_value(self, sensor: str, value: float, t: float) -> float:
         """What a sensor reports of the true `value` at rig time t."""
@@ -251,6 +294,7 @@ class FaultPlayer:
             fault.held = None
             if fault.kind == "drive_fault":
                 fault.hits = 0
+        self._babbled_to = {f.index: f.at_s for f in self.babblers}
 
     def report(self) -> list[dict]:
         return [fault.report() for fault in self.faults]

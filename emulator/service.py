@@ -42,7 +42,7 @@ from canwire.pacing import Pacing
 from emulator.bus_model import LockstepBus, RealtimeBus
 from emulator.config import DriveConfig, EmulatorConfig
 from emulator.drives.cia402 import EMCY_HEARTBEAT_LOST, EMCY_ID_COLLISION, Emergency
-from emulator.faults import Fault, FaultPlayer
+from emulator.faults import Fault, FaultPlayer, babble_frame, babbler_name
 from emulator.nmt_nodes import NodeStates
 from emulator.rig import PlantSample
 from emulator.rigs import RIGS
@@ -87,7 +87,10 @@ class EmulatorService:
         # or one period where the rig's budget guarantees every command the next SYNC: the model
         # is then played out after the answers, off the loop's path), or, None, when the modelled
         # bus has carried it.
-        guaranteed = command_delay_s is None and config.bus_budget().guarantees_next_sync
+        # A babbling node holds the wire: commands then take effect when the model has carried them.
+        self._babblers = {babbler_name(f): f for f in self.faults.babblers} if self.faults is not None else {}
+        babbling = bool(self._babblers)
+        guaranteed = command_delay_s is None and config.bus_budget().guarantees_next_sync and not babbling
         self.fixed_command_delay_s = config.period_s if guaranteed else command_delay_s
         self._model_deferred = guaranteed
         self._drive_of_command = {d.command_message: d for d in config.drives}
@@ -138,6 +141,10 @@ class EmulatorService:
         self.modelled_bus = (LockstepBus(config.bus, config.period_s, config.controller_compute_s, deferred=self._model_deferred)
                              if pacing is Pacing.LOCKSTEP else None)
         self.observed_bus = RealtimeBus(config.bus, config.period_s) if pacing is Pacing.REALTIME else None
+        for model in (self.modelled_bus, self.observed_bus):
+            for name, fault in self._babblers.items():
+                if model is not None:
+                    model.babble(name, babble_frame(fault, config.bus.fd), fault.at_s, fault.end_s)
         self._model_codec = (BusCodec(config.db, [], config.heartbeat_messages(), config.counter_signal, config.crc_signal)
                              if self.modelled_bus is not None else None)
         self._t0 = self.clock()
@@ -172,6 +179,8 @@ class EmulatorService:
                     self._advance(self._wall_t())
                     if self._delayed:
                         self._send_delayed_frames()
+                    if self._babblers:
+                        self._babble_if_due()
                 self._advance(self._safe_horizon())
                 self._heartbeat_if_due()
                 quiet.collect_if_due()
@@ -296,12 +305,16 @@ class EmulatorService:
             for drive, emergency in self.faults.drive_faults_due(t):
                 log.warning("injected fault: drive %s faults (EMCY 0x%04x)", drive, emergency.error_code)
                 self.rig.fault_drive(drive, emergency)
+        on_the_wire = True  # lockstep: did the SYNC reach the machine's nodes (a babbler may hold the wire)
         if self.modelled_bus is not None:
-            for apply_t, command in self.modelled_bus.on_sync(frame, t):
+            on_the_wire, applied = self.modelled_bus.on_sync(frame, t)
+            for apply_t, command in applied:
                 if command is not None:
                     self.rig.schedule_command(apply_t, *command)
+            self._send_carried_frames()
         self._advance(t)
-        self._publish(self.rig.sample(), received)
+        if on_the_wire:
+            self._publish(self.rig.sample(), received)
         if self.faults is not None:
             for _ in range(self.faults.error_frames_due(self.sync_count, t)):
                 self._put_on_bus(can.Message(arbitration_id=0, is_error_frame=True, is_extended_id=False, data=bytes(8)))
@@ -390,6 +403,8 @@ class EmulatorService:
         answers += [(d.feedback_message, self._drive_feedback_frame(d)) for d in self.config.drives
                     if self.sync_count % d.tpdo_transmission_type == 0 and sends(d.heartbeat_message)]  # a TPDO every n-th SYNC
         truth = [self._counts_frame(t.message, t.signal, sample.values[t.quantity]) for t in self.config.truth]
+        if self.modelled_bus is not None and self.modelled_bus.babbling:  # only what the wire carried in time
+            answers = self.modelled_bus.place_answers_first(answers)
         first = self.clock()
         if self.wire_timing:
             self._send_at_wire_times([frame for _, frame in answers], truth, received)
@@ -399,7 +414,7 @@ class EmulatorService:
         if self.observed_bus is not None:
             for name, frame in answers:
                 self.observed_bus.note(name, frame, first - self._t0)
-        if self.modelled_bus is not None:  # after the burst: the controller is busy with it meanwhile
+        if self.modelled_bus is not None and not self.modelled_bus.babbling:  # after the burst: the controller is busy with it meanwhile
             self.modelled_bus.on_answers(answers)
             self.modelled_bus.catch_up()
 
@@ -481,6 +496,26 @@ class EmulatorService:
         now = self._fault_clock()
         while self._delayed and self._delayed[0][0] <= now:
             self._put_on_bus(heapq.heappop(self._delayed)[2])
+
+    def _send_carried_frames(self) -> None:
+        """Lockstep: the frames the modelled wire carried since the last SYNC that the transport
+        gets only then: a babbler's, and answers it held back (sent late: the controller has
+        closed their cycle)."""
+        carried = self.modelled_bus.take_carried()
+        for name, _ in carried:
+            if name in self._babblers:
+                self._babblers[name].hits += 1
+        if carried:
+            self._send_burst([frame for _, frame in carried])
+
+    def _babble_if_due(self) -> None:
+        """Realtime: each babbling node's frames on the transport, one per frame time of the
+        rig's bus (the realtime model places the babbler itself)."""
+        for fault, frames in self.faults.babble_due(self._wall_t(), self._babble_wire_s):
+            self._send_burst([babble_frame(fault, self.config.bus.fd)] * frames)
+
+    def _babble_wire_s(self, fault: Fault) -> float:
+        return self.config.bus.wire_s(babble_frame(fault, self.config.bus.fd))
 
     def _send_emcy(self, message: str, emergency: Emergency) -> None:
         """EMCY: error code and register; the manufacturer-specific bytes stay zero."""

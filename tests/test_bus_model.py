@@ -224,11 +224,11 @@ def test_the_commands_go_out_the_compute_time_after_the_last_awaited_answer_and_
     bus = LockstepBus(fd, 1e-3, 200e-6)
     sync, answers = frame(0x080, bytes(2)), [frame(0x181, fd=True), frame(0x182, fd=True)]
     command = frame(0x201, fd=True)
-    assert bus.on_sync(sync, 1e-3) == []
+    assert bus.on_sync(sync, 1e-3) == (True, [])
     bus.on_answers([("a", answers[0]), ("b", answers[1])], others=[("truth", frame(0x3F0, fd=True))])
     bus.on_command("cmd", command, "the command")
-    applied = bus.on_sync(sync, 2e-3)
-    assert applied == [(pytest.approx(2e-3), "the command")]
+    on_the_wire, applied = bus.on_sync(sync, 2e-3)
+    assert on_the_wire and applied == [(pytest.approx(2e-3), "the command")]
 
     def wire(f: can.Message) -> float:
         return fd.duration_s(fd.frame_bits(f))
@@ -341,7 +341,7 @@ def test_a_deferred_model_that_finds_a_command_later_than_promised_says_so(caplo
     bus.on_answers([("a", frame(0x181)), ("b", frame(0x182))])
     bus.on_command("cmd", frame(0x201), "the command")
     for t_sync in (2e-3, 3e-3, 4e-3, 5e-3):  # the command's frame ends after 4 ms
-        assert bus.on_sync(frame(0x080, bytes(2)), t_sync) == []  # deferred: the caller applied it itself
+        assert bus.on_sync(frame(0x080, bytes(2)), t_sync) == (True, [])  # deferred: the caller applied it itself
     bus.catch_up()
     assert bus.guarantee_broken == 1
     assert "promised every command the next SYNC, but cmd of the SYNC at 0.001000 s" in caplog.text

@@ -17,7 +17,7 @@ import pytest
 
 from canwire.config import ConfigError
 from controller.loop import Outcome
-from emulator.faults import load_faults
+from emulator.faults import babble_frame, load_faults
 from test_control_loop import (  # noqa: F401  (fixtures)
     SYNCS_BEFORE_CLOSED_LOOP, _with_timing, controller_config, emulator_config, law_template, make_rig, role_to_drive,
 )
@@ -30,6 +30,10 @@ def _faults(tmp_path: Path, emulator_config, body: str, seed: int = 7):
     path = tmp_path / "faults.toml"
     path.write_text(f"seed = {seed}\n{body}")
     return load_faults(path, emulator_config)
+
+
+def load_faults_from(tmp_path: Path, emulator_config):
+    return load_faults(tmp_path / "faults.toml", emulator_config)
 
 
 def _run(make_rig, tmp_path, emulator_config, body: str, controller_config=None):
@@ -191,6 +195,59 @@ def test_a_plant_parameter_change_mid_run_changes_the_motion_from_its_tick(make_
     assert rig.service.rig.parameter("K_x1") == emulator_config.plant.params.K_x1  # back after the window
 
 
+def _babbler(identifier: int, at_s: float, duration_s: float) -> str:
+    return f'[[fault]]\nkind = "babbling"\ntarget = "bus"\nat_s = {at_s}\nduration_s = {duration_s}\nid = {identifier}\n'
+
+
+def test_a_babbler_above_sync_keeps_every_sync_off_the_wire_and_the_loop_loses_its_feedback(
+        make_rig, tmp_path, emulator_config, controller_config) -> None:
+    """A babbling node on identifier 0x001 for 50 ms: it wins every arbitration, so no SYNC of
+    those 50 periods reaches the nodes (lost on the modelled wire), none is answered, and the
+    controller stops after its stale hold (20 cycles) with feedback_lost. Its frames are on the
+    transport too, at the wire rate (one per frame time, as the model carried them)."""
+    fast = _with_timing(controller_config, lockstep_feedback_timeout_s=0.05)
+    run, _trace, _t, faults, rig = _run(make_rig, tmp_path, emulator_config, _babbler(0x001, 0.1, 0.05), fast)
+    assert run.outcome is Outcome.FEEDBACK_LOST and "for 20 cycles" in run.reason
+    model = rig.service.report()["bus_model"]
+    lost_syncs = model["frames_lost"]["SYNC"]
+    assert lost_syncs == rig.service.sync_count - 99  # every SYNC from the 100th (0.1 s) on: the run ended inside the window
+    frame_s = emulator_config.bus.wire_s(babble_frame(load_faults_from(tmp_path, emulator_config)[0], True))
+    babbled = sum(1 for f in rig.frames() if f.arbitration_id == 0x001)
+    assert babbled == faults[0]["hits"] > 0
+    assert abs(babbled * frame_s - lost_syncs * PERIOD) <= 2 * PERIOD  # back to back on the wire
+
+
+def test_a_babbler_below_sync_starves_the_answers_and_commands_and_the_loop_loses_its_feedback(
+        make_rig, tmp_path, emulator_config, controller_config) -> None:
+    """On 0x100, below SYNC (0x080) and the EMCYs (0x081-) but above the answers and commands:
+    SYNC still goes, but no answer gets the wire before the next SYNC, so none reaches the
+    controller (each waits on the wire, replaced by its node's next: lost), and no command
+    either: the loop holds, and stops after its stale hold with feedback_lost, before the
+    drives' 50-period watchdogs run out."""
+    fast = _with_timing(controller_config, lockstep_feedback_timeout_s=0.05)
+    run, _trace, _t, _faults, rig = _run(make_rig, tmp_path, emulator_config, _babbler(0x100, 0.1, 0.2), fast)
+    assert run.outcome is Outcome.FEEDBACK_LOST and "for 20 cycles" in run.reason and run.emergencies == []
+    model = rig.service.report()["bus_model"]
+    assert "SYNC" not in model["frames_lost"]
+    lost = model["frames_lost"]
+    assert all(lost.get(m, 0) >= 19 for m in ("VCM1_Feedback", "XSENS_Position", "VCM1_Command", "THY_Command")), lost
+
+
+def test_a_babbler_of_the_lowest_priority_takes_the_idle_wire_and_costs_each_frame_one_frame_time(
+        make_rig, tmp_path, emulator_config) -> None:
+    """On 0x7ff it only fills the idle time (the wire 100 % busy), and a frame waits at most for
+    the babbler's frame on the wire when it comes: the loop runs on, every command in time."""
+    run, trace, _t, faults, rig = _run(make_rig, tmp_path, emulator_config, _babbler(0x7FF, 0.0, 1.0))
+    assert run.outcome is Outcome.COMPLETED
+    model = rig.service.report()["bus_model"]
+    frame_s = emulator_config.bus.wire_s(babble_frame(load_faults_from(tmp_path, emulator_config)[0], True))
+    assert model["load_percent_per_cycle"]["p50"] >= 99.0
+    assert 0 < model["sync_start_after_nominal_us"]["max"] <= frame_s * 1e6 + 1
+    assert model["commands_late"] == 0 and model["frames_lost"] == {}
+    without = _run(make_rig, tmp_path, emulator_config, "")[1]
+    assert np.allclose(trace["true"]["x_m"], without["true"]["x_m"], rtol=0, atol=1e-12)  # the same motion
+
+
 @pytest.mark.parametrize("body, complaint", [
     ('[[fault]]\nkind = "sensor_bais"\ntarget = "x_sensor"\nat_s = 0\n', r"fault\[0\]\.kind: must be one of"),
     ('[[fault]]\nkind = "sensor_bias"\ntarget = "x_sensor"\nat_s = 0\nvalue = 1e-6\nvalu = 2\n', r"fault\[0\]\.valu: unknown key"),
@@ -202,6 +259,10 @@ def test_a_plant_parameter_change_mid_run_changes_the_motion_from_its_tick(make_
     ('[[fault]]\nkind = "parameter_change"\ntarget = "M_x2"\nat_s = 0\nvalue = -1.0\n', r"fault\[0\]\.value: M_x2 must be positive"),
     ('[[fault]]\nkind = "parameter_change"\ntarget = "mass"\nat_s = 0\nvalue = 1.0\n', r"fault\[0\]\.target: must be one of M_x1"),
     ('[[fault]]\nkind = "delay"\ntarget = "XSENS_Position"\nat_s = 0\ndelay_s = 0.0\n', r"fault\[0\]\.delay_s: a delay needs"),
+    ('[[fault]]\nkind = "babbling"\ntarget = "bus"\nat_s = 0\nduration_s = 1\nid = 0x800\n', r"fault\[0\]\.id: must be an 11-bit"),
+    ('[[fault]]\nkind = "babbling"\ntarget = "bus"\nat_s = 0\nduration_s = 1\nid = 1\nlength = 13\n',
+     r"fault\[0\]\.length: a CAN FD 1 Mbit/s / 5 Mbit/s frame has 0, 1, .* 64 bytes, got 13"),
+    ('[[fault]]\nkind = "babbling"\ntarget = "bus"\nat_s = 0\nid = 1\n', r"fault\[0\]\.duration_s: a babbling needs one"),
 ])
 def test_a_bad_schedule_is_one_line_naming_the_fault_and_key(tmp_path, emulator_config, body, complaint) -> None:
     with pytest.raises(ConfigError, match=complaint) as error:

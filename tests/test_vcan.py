@@ -533,7 +533,11 @@ def test_killed_emulator_is_detected_by_its_heartbeats_before_the_stale_feedback
             assert stop(controller) == 0
             stop(emulator)
     log = (tmp_path / "controller.log").read_text()
-    assert "ended in feedback_lost: no heartbeat from f_x1, f_x2, tau_y within the consumer time" in log
+    # The drive(s) whose heartbeat expired first: the three are noticed one frame read apart
+    # (hundreds of microseconds in the VM), so the first expiry may name one, two or all three.
+    named = re.search(r"ended in feedback_lost: no heartbeat from ([\w, ]+) within the consumer time", log)
+    assert named is not None, log
+    assert set(named.group(1).split(", ")) <= {"f_x1", "f_x2", "tau_y"}
     (job,) = read_json(tmp_path / "jobs" / "daemon.json")["jobs"]
     assert job["outcome"] == "feedback_lost"
     # On the bus: the SYNCs the controller sent after the emulator's last frame, until it
