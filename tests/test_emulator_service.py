@@ -68,12 +68,12 @@ class Answer:
 class Node:
     """One EmulatorService on its own virtual channel, driven frame by frame in lockstep."""
 
-    def __init__(self, config: EmulatorConfig, command_delay_s: float | None = None):
+    def __init__(self, config: EmulatorConfig, command_delay_s: float | None = None, faults: list | None = None):
         self.config = config
         self.channel = f"test-emulator-{uuid.uuid4().hex}"
         self.bus = can.Bus(interface="virtual", channel=self.channel)
         self.listener = can.Bus(interface="virtual", channel=self.channel)
-        self.service = EmulatorService(config, self.bus, Pacing.LOCKSTEP, command_delay_s=command_delay_s)
+        self.service = EmulatorService(config, self.bus, Pacing.LOCKSTEP, command_delay_s=command_delay_s, faults=faults)
         # The controller's side: sends SYNC and commands, receives everything the nodes send.
         self.codec = BusCodec(
             config.db, config.tx_messages(), config.rx_messages(), config.counter_signal, config.crc_signal

@@ -10,6 +10,7 @@ tests that lose frames shorten it.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -305,9 +306,55 @@ def test_the_plugin_writes_the_schedule_the_emulator_reads(tmp_path, emulator_co
                                                                                      {"fraction": 0.5})
 
 
-def test_a_rig_without_changeable_parameters_refuses_a_parameter_change(tmp_path) -> None:
-    from emulator.config import load_emulator_config
+# ---- a plant parameter change on the other rigs (driven frame by frame, emulator alone) ---------
 
-    xy = load_emulator_config(Path(__file__).resolve().parent.parent / "rigs" / "xy_table" / "emulator.toml")
-    with pytest.raises(ConfigError, match=r"fault\[0\]\.kind: xy_table's emulator has nothing a parameter_change can act on"):
-        _faults(tmp_path, xy, '[[fault]]\nkind = "parameter_change"\ntarget = "K"\nat_s = 0\nvalue = 1.0\n')
+RIGS_DIR = Path(__file__).resolve().parent.parent / "rigs"
+ENABLE_SYNCS = 30
+# rig -> (its drives' setpoints during the run, the parameter, its value in the fault)
+OTHER_RIGS = {
+    "xy_table": ({"x_drive": 40.0, "y_drive": 40.0}, "x.coulomb_positive", 26.0),  # friction up 30 %
+    "backlash_pair": ({"master": 0.02, "slave_1": 0.05, "slave_2": 0.05}, "output.inertia", None),  # doubled
+    "dual_stage": ({"piezo_1": 20.0, "piezo_2": -10.0, "piezo_3": 5.0}, "piezo.stiffness", None),  # halved
+}
+
+
+def _frames_of(config, body: str | None, tmp_path: Path, setpoints: dict[str, float], cycles: int) -> list[dict]:
+    from test_emulator_service import Node
+
+    node = Node(config, faults=None if body is None else _faults(tmp_path, config, body))
+    try:
+        for controlword in (0x06, 0x07, 0x0F):  # ENABLE_SYNCS: ten each (the dual stage's drives take every 8th)
+            for _ in range(ENABLE_SYNCS // 3):
+                node.command_all(controlword)
+                node.sync()
+        answers = []
+        for _ in range(cycles):
+            node.command_all(0x0F, setpoints)
+            answers.append(node.sync().signals)
+        return answers
+    finally:
+        node.close()
+
+
+@pytest.mark.parametrize("rig", OTHER_RIGS)
+def test_a_plant_parameter_change_on_every_other_rig_changes_the_motion_from_its_tick(tmp_path, rig) -> None:
+    """The XY table's friction, the backlash pair's output inertia, the dual stage's stack
+    stiffness changed at 50 ms: every frame the same as without the fault until then (bit for
+    bit), different after; a value no plant has is refused at start naming it."""
+    from emulator.config import load_emulator_config
+    from emulator.rigs import RIGS
+
+    config = load_emulator_config(RIGS_DIR / rig / "emulator.toml")
+    setpoints, name, value = OTHER_RIGS[rig]
+    rig_class = RIGS[config.rig].rig_class
+    if value is None:
+        own = rig_class(config).parameter(name)
+        value = own * (2.0 if rig == "backlash_pair" else 0.5)
+    body = f'[[fault]]\nkind = "parameter_change"\ntarget = "{name}"\nat_s = 0.05\nvalue = {value!r}\n'
+    at_sync = round(0.05 / config.period_s) - ENABLE_SYNCS  # rows before it: SYNCs up to 0.05 s, sampled before the change
+    changed = _frames_of(config, body, tmp_path, setpoints, 100)
+    unchanged = _frames_of(config, None, tmp_path, setpoints, 100)
+    assert changed[:at_sync] == unchanged[:at_sync]
+    assert changed[at_sync + 5:] != unchanged[at_sync + 5:]
+    with pytest.raises(ConfigError, match=rf"fault\[0\]\.value: {re.escape(name)} must be|fault\[0\]\.value: .*must be"):
+        _faults(tmp_path, config, body.replace(f"value = {value!r}", "value = -1.0"))

@@ -75,19 +75,24 @@ class PiezoStack:
     """One fine actuator: its extension X (m) and speed under a held voltage."""
 
     def __init__(self, params: PiezoParams, tick_s: float) -> None:
+        self.tick_s = tick_s
+        self.retune(params)
+        self.position = 0.0
+        self.velocity = 0.0
+        self.hysteresis = 0.0  # H, m
+        self._voltage = 0.0
+
+    def retune(self, params: PiezoParams) -> None:
+        """These parameters from now on (a fault's change); the stack's state goes on."""
         self.params = params
         m, c, k = params.mass, params.damping, params.stiffness
         A = np.array([[0.0, 1.0], [-k / m, -c / m]])
         B = np.array([0.0, k / m])  # input: the stack's free extension d V - H, m
         block = np.zeros((3, 3))
         block[:2, :2], block[:2, 2] = A, B
-        ZOH = expm(tick_s * block)  # [[Phi, Gamma], [0, 1]]
+        ZOH = expm(self.tick_s * block)  # [[Phi, Gamma], [0, 1]]
         (self._p11, self._p12), (self._p21, self._p22) = ZOH[:2, :2].tolist()
         self._g1, self._g2 = ZOH[:2, 2].tolist()
-        self.position = 0.0
-        self.velocity = 0.0
-        self.hysteresis = 0.0  # H, m
-        self._voltage = 0.0
 
     @property
     def voltage(self) -> float:
