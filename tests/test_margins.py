@@ -263,3 +263,59 @@ def test_the_xy_table_refuses_a_servo_its_analysis_finds_unstable(tmp_path) -> N
     light.write_text(f'extends = "{rig / "controller.toml"}"\n[servo]\ndamping = 0.05\n')
     with pytest.raises(ConfigError, match=r"servo\.damping: the x axis's P servo .* unstable .* spectral radius 1\.0"):
         load_config(str(light), None)
+
+
+def _ideal_differential_radius(kp: float, kv: float, window: int, period: float, delay: float) -> float:
+    """The differential mode as the design assumes it, by hand: each side an ideal double
+    integrator theta'' = a (perfect acceleration control), a = -(Kp d + Kv (d_k - d_{k-w}) / (w T)),
+    sampled with the delay; the closed loop's state (the plant, the delayed inputs, the past
+    outputs) and its spectral radius."""
+    Ad, B_late, B_early, n = discretize_with_delay(np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]]),
+                                                   period, delay)
+    inputs, size = n + 1, 2 + n + 1 + window
+    law = np.zeros(size)  # u_k from the state: y_k = x_0, y_{k-w} the last past output
+    law[0], law[-1] = -(kp + kv / (window * period)), kv / (window * period)
+
+    def input_ago(j: int) -> np.ndarray:  # the row that gives u_{k-j}
+        if j == 0:
+            return law
+        row = np.zeros(size)
+        row[2 + j - 1] = 1.0
+        return row
+
+    M = np.zeros((size, size))
+    M[:2, :2] = Ad
+    M[:2] += np.outer(B_late[:, 0], input_ago(n)) + np.outer(B_early[:, 0], input_ago(n + 1))
+    M[2] = law
+    for j in range(1, inputs):
+        M[2 + j, 2 + j - 1] = 1.0
+    M[2 + inputs, 0] = 1.0
+    for j in range(1, window):
+        M[2 + inputs + j, 2 + inputs + j - 1] = 1.0
+    return float(np.max(np.abs(np.linalg.eigvals(M))))
+
+
+@pytest.mark.parametrize("controller", ["controller.toml", "controller_conventional.toml"])
+def test_the_backlash_pair_refuses_a_bilateral_design_its_check_finds_unstable(tmp_path, controller) -> None:
+    """The law's own code on its nominal motors: the shipped designs decay (within 0.002 of the
+    ideal acceleration-controlled differential loop worked by hand: the DOBs are near ideal at
+    400 rad/s); a position gain of 1e5 1/s^2 grows (the ideal loop too), and a bus delay of
+    3 periods against the observers' one (they pair each velocity change with the wrong torque)
+    grows although the ideal loop decays: refused at start, naming the section and the keys."""
+    from canwire.config import ConfigError
+    from controller.rigs.backlash_pair.analysis import differential_mode_radius
+    from controller.rigs.backlash_pair.jobs import load_config
+
+    rig = Path(__file__).resolve().parent.parent / "rigs" / "backlash_pair"
+    config = load_config(str(rig / controller), None)
+    c, T = config.bilateral, config.timing.period_s
+    ideal = _ideal_differential_radius(c.position, c.velocity, config.velocity_window, T, config.timing.analysis_loop_delay_s)
+    assert 0.9 < differential_mode_radius(config) < 1.0 and abs(differential_mode_radius(config) - ideal) < 2e-3
+    assert _ideal_differential_radius(1e5, c.velocity, config.velocity_window, T, T) > 1.0
+    for body, grows in (("[bilateral]\nposition_gain = 1e5\n", r"1\.06\d\dx"), ("[timing]\nanalysis_loop_delay_s = 0.003\n", r"1\.00\d\dx")):
+        bad = tmp_path / controller
+        bad.write_text(f'extends = "{rig / controller}"\n{body}')
+        with pytest.raises(ConfigError, match=rf"{controller}: bilateral: the bilateral law's position \(differential\) mode is "
+                                              rf"unstable .* grows {grows} per period"):
+            load_config(str(bad), None)
+    assert _ideal_differential_radius(c.position, c.velocity, config.velocity_window, T, 3 * T) < 1.0

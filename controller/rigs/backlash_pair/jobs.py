@@ -13,6 +13,7 @@ from typing import Any
 
 from controller.results import common_results, write_trace_csv
 from controller.rig import RESET, Job, JobContext, JobOutcome, Parameter, identification_plan, run_identification_job
+from controller.rigs.backlash_pair.analysis import refuse_unstable
 from controller.rigs.backlash_pair.config import BacklashControllerConfig, load_backlash_controller_config
 from controller.rigs.backlash_pair.identification import IDENTIFICATION
 from controller.rigs.backlash_pair.law import BilateralLaw
@@ -22,7 +23,9 @@ MAX_DURATION_S = 25.0  # the request's duration signal carries 0-25.5 s
 
 
 def load_config(path: str, period_s: float | None) -> BacklashControllerConfig:
-    return load_backlash_controller_config(path, period_s=period_s)
+    config = load_backlash_controller_config(path, period_s=period_s)
+    refuse_unstable(config)
+    return config
 
 
 def _no_reference(_t: float) -> dict[str, float]:
