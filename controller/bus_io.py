@@ -82,9 +82,9 @@ class ControllerBus:
             self._route[d.emcy_message] = self._emcy_handler(role)
             self._route[d.heartbeat_message] = self._heartbeat_handler(role)
         for role, ref in config.sensors.items():
-            self._route[ref.message] = self._value_handler("sensors", role, ref.signal)
+            self._add_route(ref.message, self._value_handler("sensors", role, ref.signal))
         for role, ref in config.evaluation.items():
-            self._route[ref.message] = self._value_handler("evaluation", role, ref.signal)
+            self._add_route(ref.message, self._value_handler("evaluation", role, ref.signal))
         self.heartbeats: dict[str, int] = {}  # role -> last NMT state
         self.heartbeat_consumer = HeartbeatConsumer(config.timing.heartbeat_consumer_s)
         self._socket_drops = SocketDrops(bus)
@@ -291,6 +291,19 @@ class ControllerBus:
         self.codec.restart(rx=[d.feedback_message, d.emcy_message, d.heartbeat_message])
 
     # ---- routing -------------------------------------------------------------------
+
+    def _add_route(self, message: str, handler: Callable[[CycleFeedback, Rx], None]) -> None:
+        """A message with a handler already (an encoder in its drive's frame) gets both."""
+        first = self._route.get(message)
+        if first is None:
+            self._route[message] = handler
+            return
+
+        def both(feedback: CycleFeedback, rx: Rx) -> None:
+            first(feedback, rx)
+            handler(feedback, rx)
+
+        self._route[message] = both
 
     def _feedback_handler(self, role: str, statusword: str, actual: str | None) -> Callable[[CycleFeedback, Rx], None]:
         def handle(feedback: CycleFeedback, rx: Rx) -> None:

@@ -84,7 +84,8 @@ class BusMap:
     def rx_messages(self) -> list[str]:
         names = [m for d in self.drives.values() for m in (d.feedback_message, d.emcy_message, d.heartbeat_message)]
         names += [s.message for s in self.sensors.values()] + [e.message for e in self.evaluation.values()]
-        return names + ([self.supervision.request_message] if self.supervision else [])
+        names += [self.supervision.request_message] if self.supervision else []
+        return list(dict.fromkeys(names))  # an encoder may ride in its drive's frame
 
     def setpoint_step(self, role: str) -> float:
         """One step of a drive's setpoint on the bus (its signal's DBC factor)."""

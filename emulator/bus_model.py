@@ -256,6 +256,7 @@ class LockstepBus:
     def report(self) -> dict:
         """At the run's end: the frames still waiting (the last cycle's commands) go on the wire too."""
         self.catch_up()
+        self._babblers = _stopped(self._babblers, self.timeline.free_at_s)
         while self.timeline.pending:
             self._commit_next()
         return {"bus": self.timeline.spec.describe(), "controller_compute_s": self.compute_s,
@@ -357,6 +358,7 @@ class RealtimeBus:
 
     def report(self) -> dict:
         self.catch_up()
+        self._babblers = _stopped(self._babblers, self.timeline.free_at_s)
         while self.timeline.pending:
             self._note(self.timeline.commit_next())
         return {"bus": self.timeline.spec.describe(), "placed_at": "where the emulator met each frame",
@@ -424,6 +426,11 @@ class BusStats:
             "commands_late_fraction": late / commands if commands else None,
             "first_late_commands": self.first_late_commands,
         }
+
+
+def _stopped(babblers: dict[str, tuple[can.Message, float]], t: float) -> dict[str, tuple[can.Message, float]]:
+    """The babblers as they are when the run ends at t: none babbles on past it."""
+    return {name: (frame, min(end_s, t)) for name, (frame, end_s) in babblers.items()}
 
 
 def _summary(histogram: Counter) -> dict | None:

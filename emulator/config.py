@@ -104,7 +104,11 @@ class EmulatorConfig:
     def tx_messages(self) -> list[str]:
         names = [m for d in self.drives for m in (d.feedback_message, d.emcy_message)]
         names += [s.message for s in self.sensors] + self.heartbeat_messages()
-        return names + [t.message for t in self.truth]
+        return list(dict.fromkeys(names + [t.message for t in self.truth]))  # an encoder may ride in its drive's frame
+
+    def sensors_in(self, drive: DriveConfig) -> list[SensorConfig]:
+        """The sensors whose readings travel in the drive's feedback frame (one frame per node)."""
+        return [s for s in self.sensors if s.message == drive.feedback_message]
 
     def cycle_frames(self) -> list[CycleFrame]:
         """The frames of the machine's bus that go by SYNC (and the heartbeats, by period)."""
@@ -112,7 +116,8 @@ class EmulatorConfig:
         frames = [("controller", self.sync_message, 1)]
         frames += [("controller", d.command_message, d.rpdo_transmission_type) for d in self.drives]
         frames += [("emulator", d.feedback_message, d.tpdo_transmission_type) for d in self.drives]
-        frames += [("emulator", s.message, 1) for s in self.sensors]
+        feedback = {d.feedback_message for d in self.drives}
+        frames += [("emulator", s.message, 1) for s in self.sensors if s.message not in feedback]
         frames += [("emulator", name, heartbeat_every) for name in self.heartbeat_messages()]
         pdos = {d.command_message for d in self.drives} | {d.feedback_message for d in self.drives}
         pdos |= {s.message for s in self.sensors}
@@ -174,9 +179,29 @@ def load_emulator_config(path: str | Path, period_s: float | None = None) -> Emu
     if config.nmt is not None:
         config = dataclasses.replace(config, node_ids=node_ids(top, db, config.heartbeat_messages()))
     _check_against_dbc(config, top)
+    _check_shared_frames(config, top)
     _check_plant_inputs(config, top)
     _check_bus_budget(config, top)
     return config
+
+
+def _check_shared_frames(config: EmulatorConfig, top: Section) -> None:
+    """A sensor in a drive's feedback frame is that drive's encoder: on its node, in a frame
+    that goes every SYNC; any other frame of a sensor is its own."""
+    messages = [s.message for s in config.sensors]
+    for s in config.sensors:
+        section = top.section("sensors").section(s.name)
+        drive = next((d for d in config.drives if d.feedback_message == s.message), None)
+        if drive is None:
+            if messages.count(s.message) > 1:
+                raise section.error("message", f"{s.message} is another sensor's frame too")
+            continue
+        if s.heartbeat_message != drive.heartbeat_message:
+            raise section.error("message", f"{s.message} is drive {drive.name}'s feedback: a sensor in it must be "
+                                           f"on that drive's node (heartbeat {drive.heartbeat_message})")
+        if drive.tpdo_transmission_type != 1:
+            raise section.error("message", f"{s.message} goes every {drive.tpdo_transmission_type}th SYNC: "
+                                           "a sensor's reading goes every SYNC")
 
 
 def _check_bus_budget(config: EmulatorConfig, top: Section) -> None:

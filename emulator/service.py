@@ -99,6 +99,9 @@ class EmulatorService:
         self._every_sync_drives = {d.name for d in config.drives if d.rpdo_transmission_type == 1}
         self._counts_layouts = {(n.message, n.signal): self._counts_layout(n.message, n.signal)
                                 for n in (*config.sensors, *config.truth)}
+        self._sensors_in = {d.name: config.sensors_in(d) for d in config.drives}  # encoders in their drive's frame
+        shared = {s.name for sensors in self._sensors_in.values() for s in sensors}
+        self._own_frame_sensors = [s for s in config.sensors if s.name not in shared]
         self.command_delays_s: list[float] = []  # realtime: SYNC -> command arrival
         self.integrate_ahead = integrate_ahead  # off only to show that it changes no result
         self.busy_poll_s = busy_poll_s  # poll, not block, this long where a frame is due (costs CPU)
@@ -392,15 +395,12 @@ class EmulatorService:
         law waits for, then the evaluation frames (the truth). One burst, not two: on the lean
         bus one datagram, so the controller wakes once per SYNC, not twice (a wake-up is the
         dearest item of a cycle on a VM), for the price of encoding the truth first."""
-        values = sample.values
-        if self.faults is not None:  # what the sensors report, not what the plant is (the truth frames)
-            values = {**values, **{s.quantity: self.faults.sensor_value(s.name, values[s.quantity], sample.t)
-                                   for s in self.config.sensors}}
+        values = self._reported(sample)
         sends = self.nodes.exchanges_pdos
         # (message, frame): what the machine's bus carries, the answers the law waits for
-        answers = [(s.message, self._counts_frame(s.message, s.signal, values[s.quantity])) for s in self.config.sensors
+        answers = [(s.message, self._counts_frame(s.message, s.signal, values[s.quantity])) for s in self._own_frame_sensors
                    if sends(s.heartbeat_message)]
-        answers += [(d.feedback_message, self._drive_feedback_frame(d)) for d in self.config.drives
+        answers += [(d.feedback_message, self._drive_feedback_frame(d, values)) for d in self.config.drives
                     if self.sync_count % d.tpdo_transmission_type == 0 and sends(d.heartbeat_message)]  # a TPDO every n-th SYNC
         truth = [self._counts_frame(t.message, t.signal, sample.values[t.quantity]) for t in self.config.truth]
         if self.modelled_bus is not None and self.modelled_bus.babbling:  # only what the wire carried in time
@@ -440,10 +440,25 @@ class EmulatorService:
             self._transmit(frame)
         self._send_burst(truth)
 
-    def _drive_feedback_frame(self, drive_config: DriveConfig) -> can.Message:
+    def _reported(self, sample: PlantSample) -> dict[str, float]:
+        """What the sensors report of a sample, not what the plant is (the truth frames)."""
+        if self.faults is None:
+            return sample.values
+        return {**sample.values, **{s.quantity: self.faults.sensor_value(s.name, sample.values[s.quantity], sample.t)
+                                    for s in self.config.sensors}}
+
+    def _drive_feedback_frame(self, drive_config: DriveConfig, values: dict[str, float] | None = None) -> can.Message:
+        """Statusword and actual value, and the readings of the sensors in this frame (its drive's
+        encoder, one frame per node): of `values`, or of the plant now."""
         drive = self.rig.drives[drive_config.name]
         signals = {drive_config.statusword_signal: drive.statusword(),
                    drive_config.actual_signal: self.rig.drive_actual(drive_config.name)}
+        sensors = self._sensors_in[drive_config.name]
+        if sensors:
+            values = self._reported(self.rig.sample()) if values is None else values
+            for s in sensors:  # whole counts, as in a frame of its own (their DBC factor's multiples)
+                scale, low, high = self._counts_layouts[s.message, s.signal]
+                signals[s.signal] = min(max(round(values[s.quantity] / scale), low), high) * scale
         return self.codec.encode(drive_config.feedback_message, signals)
 
     def _counts_frame(self, message: str, signal: str, value: float) -> can.Message:

@@ -183,6 +183,26 @@ def test_the_rig_runs_unchanged_against_a_dbc_that_renames_reorders_and_rescales
     assert m["backlash_error_rad"]["peak"] < 0.1 * PLAY_AT_THE_MOTOR
 
 
+def test_one_frame_per_node_carries_the_same_machine_with_half_the_answers(tmp_path):
+    """The proposed rig on dbc/backlash_pair_fd_per_node.dbc (each drive's statusword, torque and
+    encoder in one FD frame) against the same rig on backlash_pair_fd.dbc: the same teleoperation to
+    the last digit (lockstep; the commands take effect at the next SYNC on both buses), from three
+    answer frames a cycle instead of six, and none of the encoders' own frames on the bus."""
+    from launcher.host import bus_arguments, run_one_job
+
+    rig, runs = ROOT / "rigs" / "backlash_pair", {}
+    for tag, suffix in (("frame_per_message", ""), ("frame_per_node", "_per_node")):
+        runs[tag], _ = run_one_job(tmp_path, tag, ["--config", str(rig / f"emulator{suffix}.toml")],
+                                   rig / f"controller{suffix}.toml", [], bus_arguments(), "teleoperate", 600.0,
+                                   duration=CASE_DURATION_S)
+    per_message, per_node = runs["frame_per_message"], runs["frame_per_node"]
+    assert per_node["outcome"] == "completed" and per_node["frames"]["errors_total"] == 0
+    assert per_node["metrics"] == per_message["metrics"]
+    received = per_node["frames"]["rx"]
+    assert not any(name.endswith("_Position") for name in received)
+    assert received["S2_Feedback"] == per_message["frames"]["rx"]["S2_Feedback"] == per_message["frames"]["rx"]["S2_Position"]
+
+
 # ---- identification: a slave motor with its gear locked -------------------------------------
 
 
