@@ -9,7 +9,11 @@ shared machine:
   critical path's links from both daemons' reports (SYNC to first answer, the burst, the
   controller's last answer to commands; the emulator's SYNC to its first answer sent);
 - lockstep: the same run as fast as the two processes go, its real-time factor;
-- both canrig runs again with both daemons' --busy-poll-us (default 400 us; 0 skips them).
+- both canrig runs again with both daemons' --busy-poll-us (default 400 us; 0 skips them);
+- the realtime run once more with the emulator's --wire-timing (each answer held to its modelled
+  end on the rig's bus: what that costs the loop; --no-wire-timing skips it).
+Every realtime run also gives the emulator's realtime bus model: the load per cycle, the frames
+the machine's bus would have lost, the commands' latency on its wire.
 Each run gives the CPU it used, per process, as a fraction of one core (busy-polling buys its
 latency with that CPU), and the share of the machine's CPU the hypervisor stole meanwhile (on a
 VM a stolen vCPU stalls a loop for milliseconds: the tails are then the host's, not ours). The issue's targets (issue 11) are printed beside the figures as met or not.
@@ -60,6 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--busy-poll-us", type=float, default=400.0,
                         help="canrig is measured again with both daemons' --busy-poll-us this long "
                              "(default: %(default)s; 0: only without busy-polling)")
+    parser.add_argument("--no-wire-timing", dest="wire_timing", action="store_false",
+                        help="skip the realtime run with the emulator's --wire-timing")
     parser.add_argument("--interface", action="append", help="transport(s) to measure (default: canrig's default and udp_multicast)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     parser.add_argument("--output", help="also write the JSON here")
@@ -85,10 +91,10 @@ def sleep_floor(period: float, seconds: float) -> dict | None:
 
 
 def run_pair(bus_config: dict, pacing: str, args: argparse.Namespace, duration: float, workdir: Path,
-             busy_poll_us: float) -> tuple[dict, dict, dict]:
+             busy_poll_us: float, emulator_flags: tuple[str, ...] = ()) -> tuple[dict, dict, dict]:
     """Emulator and controller daemons on `bus_config`, the step job for `duration`; the job's
     results, the emulator's report, and each daemon's CPU over the job (fraction of a core)."""
-    stem = f"{bus_config['interface']}_{pacing}_poll{busy_poll_us:g}"
+    stem = f"{bus_config['interface']}_{pacing}_poll{busy_poll_us:g}{''.join(emulator_flags).replace('-', '_')}"
     common = ["--pacing", pacing, "--period", str(args.period)]
     poll = ["--busy-poll-us", str(busy_poll_us)] if busy_poll_us else []
     emulator_config, base_controller_config = TIMING_CONFIGS[pacing]
@@ -97,7 +103,7 @@ def run_pair(bus_config: dict, pacing: str, args: argparse.Namespace, duration: 
     controller_config = workdir / f"controller_{stem}.toml"
     controller_config.write_text(f'extends = "{base_controller_config}"\n\n[scenario]\nduration_s = {duration!r}\n')
     emulator_json = workdir / f"emulator_{stem}.json"
-    emulator_args = ["--config", str(emulator_config), *common, *poll, "--results", str(emulator_json)]
+    emulator_args = ["--config", str(emulator_config), *common, *poll, *emulator_flags, "--results", str(emulator_json)]
     daemons = Daemons(workdir, stem, emulator_args, controller_config, [*common, *poll], bus_flags(bus_config))
     try:
         with daemons as host:
@@ -171,7 +177,20 @@ def realtime_figures(results: dict, emulator: dict, cpu: dict) -> dict:
         },
         "emulator_early_syncs": links.get("early_syncs"),
         "command_delay_after_sync_s": emulator.get("command_delay_after_sync_s"),
+        "modelled_bus": modelled_bus_figures(emulator.get("bus_model") or {}),
         "cpu_fraction": cpu,
+    }
+
+
+def modelled_bus_figures(model: dict) -> dict:
+    """The realtime bus model's verdict on the run: would the machine's bus have carried it."""
+    latency = model.get("latency_us") or {}
+    commands = {name: figures for name, figures in latency.items() if name.endswith("_Command") and figures}
+    return {
+        "load_percent_per_cycle": model.get("load_percent_per_cycle"),
+        "frames_lost": sum((model.get("frames_lost") or {}).values()),
+        "command_latency_max_us": max((figures["max"] for figures in commands.values()), default=None),
+        "command_latency_p50_us": max((figures["p50"] for figures in commands.values()), default=None),
     }
 
 
@@ -181,7 +200,7 @@ def lockstep_figures(results: dict, _emulator: dict, cpu: dict) -> dict:
             "real_time_factor": cycle["real_time_factor"], "wall_per_cycle_s": cycle["busy_s"], "cpu_fraction": cpu}
 
 
-def verdicts(floor: dict, realtime: dict, lockstep: dict) -> dict[str, bool | None]:
+def verdicts(floor: dict, realtime: dict, lockstep: dict | None) -> dict[str, bool | None]:
     """Issue 11's figures, met or not (None where a figure is missing)."""
 
     def ratio(a: float | None, b: float | None) -> float | None:
@@ -201,7 +220,7 @@ def verdicts(floor: dict, realtime: dict, lockstep: dict) -> dict[str, bool | No
                                                         (floor["sync_lateness_s"] or {}).get("p99")), TARGETS["lateness_p99_over_floor"]),
         "controller busy p50 < 300 us": within(busy.get("p50"), TARGETS["busy_p50_s"]),
         "controller busy p99 < 600 us": within(busy.get("p99"), TARGETS["busy_p99_s"]),
-        "lockstep >= 5x real time": None if lockstep["real_time_factor"] is None
+        "lockstep >= 5x real time": None if lockstep is None or lockstep["real_time_factor"] is None
         else lockstep["real_time_factor"] >= TARGETS["lockstep_real_time_factor"],
     }
 
@@ -222,6 +241,13 @@ def measure_transport(interface: str | None, args: argparse.Namespace, workdir: 
                                               workdir, poll_us))
         runs[label] = {"busy_poll_us": poll_us, "realtime": realtime, "lockstep": lockstep,
                        "targets": verdicts(floor, realtime, lockstep)}
+    if args.wire_timing:  # realtime only: lockstep has no wall-clock wire
+        label = "canrig, wire timing"
+        print(f"canrig benchmark: {name}: {label}: realtime run, {args.realtime_seconds:g} s", file=sys.stderr, flush=True)
+        realtime = stolen_fraction(lambda: realtime_figures(*run_pair(
+            bus_config_for(interface), "realtime", args, args.realtime_seconds, workdir, 0.0, ("--wire-timing",))))
+        runs[label] = {"busy_poll_us": 0.0, "realtime": realtime, "lockstep": None,
+                       "targets": verdicts(floor, realtime, None)}
     return {"interface": name, "floor": floor, "canrig": runs}
 
 
@@ -259,6 +285,16 @@ def cpu_text(cpu: dict) -> str:
     return " / ".join("n/a" if value is None else f"{100 * value:.0f}" for value in cpu.values()) + " %"
 
 
+def load_text(model: dict) -> str:
+    load = model.get("load_percent_per_cycle") or {}
+    return "n/a" if not load else f"{load['p50']:.1f} / {load['max']:.1f} %"
+
+
+def latency_text(model: dict) -> str:
+    p50, worst = model.get("command_latency_p50_us"), model.get("command_latency_max_us")
+    return "n/a" if p50 is None else f"{p50:.0f} / {worst:.0f} us"
+
+
 def stolen_text(figures: dict) -> str:
     stolen = figures.get("stolen_fraction")
     return "n/a" if stolen is None else f"{100 * stolen:.1f} %"
@@ -287,10 +323,16 @@ def transport_table(t: dict) -> list[str]:
     rows.append("  critical path, per cycle p50 / p99:")
     for name in runs[0][1]["realtime"]["links"]:
         rows.append(f"    {name:<42} {'':>18}" + "".join(f"   {p50_p99(run['realtime']['links'][name]):>24}" for _, run in runs))
-    rows.append(row("lockstep: real-time factor", "", lambda r: "n/a" if r["lockstep"]["real_time_factor"] is None
+    model = "modelled bus (realtime): "
+    rows.append(row(model + "load per cycle p50 / max", "", lambda r: load_text(r["realtime"]["modelled_bus"])))
+    rows.append(row(model + "frames lost", "", lambda r: str(r["realtime"]["modelled_bus"]["frames_lost"])))
+    rows.append(row(model + "commands' latency p50 / max", "", lambda r: latency_text(r["realtime"]["modelled_bus"])))
+    rows.append(row("lockstep: real-time factor", "", lambda r: "n/a" if r["lockstep"] is None or r["lockstep"]["real_time_factor"] is None
                     else f"{r['lockstep']['real_time_factor']:.2f}"))
-    rows.append(row("lockstep: wall per cycle p50 / p99", "", lambda r: p50_p99(r["lockstep"]["wall_per_cycle_s"])))
-    rows.append(row("lockstep: CPU, % of a core: controller / emulator", "", lambda r: cpu_text(r["lockstep"]["cpu_fraction"])))
+    rows.append(row("lockstep: wall per cycle p50 / p99", "", lambda r: "n/a" if r["lockstep"] is None
+                    else p50_p99(r["lockstep"]["wall_per_cycle_s"])))
+    rows.append(row("lockstep: CPU, % of a core: controller / emulator", "", lambda r: "n/a" if r["lockstep"] is None
+                    else cpu_text(r["lockstep"]["cpu_fraction"])))
     for label, run in runs:
         rows.append(f"  targets (issue 11), {label}: " + "; ".join(
             f"{name}: {'met' if ok else 'NOT met' if ok is not None else 'n/a'}" for name, ok in run["targets"].items()))
