@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
@@ -82,6 +83,20 @@ class Trace:
         for key, value in commands.items():
             self.commands.setdefault(key, []).append(value)
 
+    def record_late(self, measured: dict[str, float], actuals: dict[str, float]) -> int:
+        """Answers to the last row's SYNC that came after its window (the law went without them;
+        the row stays not fresh): recorded in that row for the analysis, where the row before has
+        that value, so that the frame cannot answer an older SYNC (a node answers in order).
+        Returns how many."""
+        recorded = 0
+        for store, values in ((self.measured, measured), (self.actuals, actuals)):
+            for key, value in values.items():
+                column = store.get(key)
+                if column is not None and len(column) >= 2 and math.isnan(column[-1]) and not math.isnan(column[-2]):
+                    column[-1] = value
+                    recorded += 1
+        return recorded
+
     def last_t(self, period_s: float) -> float:
         """The last row's time (a realtime run that skipped slots has fewer rows than periods);
         a period before the start for an empty trace."""
@@ -99,6 +114,7 @@ class CycleTiming:
     incomplete_feedback: int = 0
     skipped_slots: int = 0  # realtime: SYNC slots dropped because the loop ran late
     late_frames: int = 0  # feedback that arrived after its cycle's window (lockstep: its timeout)
+    late_frames_recorded: int = 0  # of their values, those the trace has at their SYNC's row
     # The controller's links of the critical path, per complete cycle: SYNC sent to the first
     # answer received, first answer to the last one the law needs, that one to the commands sent.
     sync_to_first_feedback_s: list[float] = field(default_factory=list)
@@ -154,6 +170,7 @@ class ControlLoop:
         self._k = 0  # slots of the absolute deadline grid since the loop started
         self._t0 = 0.0
         self._controlled_setpoints: dict[str, float] = {}  # the last closed-loop setpoints sent
+        self._recording = False  # in a closed loop: its trace takes the last cycle's late answers
         self.last_feedback = CycleFeedback()  # the latest cycle's (for a hold at the current position)
 
     def restart_clock(self) -> None:
@@ -267,14 +284,19 @@ class ControlLoop:
     def _closed_loop(self, duration_s: float | None = None) -> tuple[Outcome, str]:
         self.law.reset()
         duration_s = self.config.scenario.duration_s if duration_s is None else duration_s
+        self._recording = True
+        try:
+            return self._closed_loop_cycles(duration_s)
+        finally:
+            self._recording = False
+
+    def _closed_loop_cycles(self, duration_s: float) -> tuple[Outcome, str]:
+        """A cycle's time is its slot's on the deadline grid: in realtime a slot the loop was too
+        late for is skipped, and the plant's time went on (the reference follows it, and the
+        trace has no row for the slot); in lockstep slot and cycle are one."""
         n_slots = round(duration_s / self.period)
         held: dict[str, float] = {role: 0.0 for role in self.config.drives}
-        stale = 0
-        first_slot, cycles = self._k, 0
-        # A cycle's time is its slot's on the deadline grid: in realtime a slot the loop was too
-        # late for is skipped, and the plant's time went on (the reference follows it, and the
-        # trace has no row for the slot); in lockstep slot and cycle are one.
-        slot = 0
+        first_slot, stale, cycles, slot = self._k, 0, 0, 0
         while self._k - first_slot < n_slots:
             if self.should_stop():
                 return Outcome.STOPPED, "stop requested during the scenario"
@@ -443,9 +465,12 @@ class ControlLoop:
 
     def _discard_late_frames(self) -> None:
         """Answers to an earlier SYNC that came after its window: decoded (the E2E sequence and
-        the statuswords stay current) but never used as this cycle's measurement."""
+        the statuswords stay current) but never used as this cycle's measurement; in the closed
+        loop, the last cycle's are recorded in its trace row (Trace.record_late)."""
         late = self.bus.drain()
         self.timing.late_frames += len(late.sensors) + len(late.statuswords)
+        if self._recording:
+            self.timing.late_frames_recorded += self.trace.record_late(late.sensors, late.actuals)
         self._note_feedback(late)
 
     def _sleep_until(self, deadline: float) -> None:

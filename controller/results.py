@@ -58,6 +58,7 @@ def _cycle_time(config: BusMap, pacing: Pacing, run: RunResult) -> dict:
         "busy_s": distribution(timing.cycle_busy_s),
         "incomplete_feedback_cycles": timing.incomplete_feedback,
         "late_frames": timing.late_frames,
+        "late_frames_recorded": timing.late_frames_recorded,  # of their values, those in the trace at their SYNC's row
         "links": {
             "sync_to_first_feedback_s": distribution(timing.sync_to_first_feedback_s),
             "feedback_burst_s": distribution(timing.feedback_burst_s),

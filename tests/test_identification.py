@@ -388,3 +388,15 @@ def test_cli_refuses_a_bad_config_at_start(tmp_path, capsys, body, args, message
     status = identify_cli.main(["--config", str(path), "--interface", "virtual", "--channel", "x", *args])
     err = capsys.readouterr().err.strip().splitlines()
     assert status == 2 and len(err) == 1 and message in err[0]
+
+
+def test_a_late_answer_is_recorded_at_its_sync_only_where_it_cannot_be_an_older_one():
+    trace = Trace()
+    for k, (x, actual) in enumerate([(1.0, 5.0), (2.0, 6.0), (np.nan, np.nan)]):
+        trace.append(k * T, {}, {"x": x, "y": x}, {}, {"d": 0.0}, not np.isnan(x), {"d": actual})
+    assert trace.record_late({"x": 3.0}, {"d": 7.0}) == 2
+    assert trace.measured["x"] == [1.0, 2.0, 3.0] and trace.actuals["d"] == [5.0, 6.0, 7.0]
+    assert np.isnan(trace.measured["y"][-1]) and trace.fresh[-1] is False  # what did not come stays missing
+    trace.append(3 * T, {}, {"x": np.nan, "y": np.nan}, {}, {"d": 0.0}, False, {"d": np.nan})
+    assert trace.record_late({"y": 9.0}, {}) == 0  # y's last two rows missing: it may answer either SYNC
+    assert np.isnan(trace.measured["y"][-1])

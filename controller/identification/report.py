@@ -89,6 +89,8 @@ def common_report(
         # realtime: the sampling instants are the SYNCs' arrivals, so their timing is the sampled
         # sequence's: a skipped slot shifts every later sample a period, lateness jitters each one
         "skipped_slots": sum(r.timing.skipped_slots for item in identified for r in item.runs),
+        # answers that came after their cycle's window, in the trace at their SYNC's row all the same
+        "late_answers_recorded": sum(r.timing.late_frames_recorded for item in identified for r in item.runs),
         "sync_lateness_us": _lateness_percentiles([r.timing for item in identified for r in item.runs]),
     }
 
