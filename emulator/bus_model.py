@@ -159,7 +159,7 @@ class LockstepBus:
 
     def take_carried(self) -> list[tuple[str, can.Message]]:
         """The frames for the transport that the wire has carried since the last call, in wire
-        order, by name: a babbler's, and answers placed late (`on_answers` returned them)."""
+        order, by name: a babbler's, and the answers `place_answers_first` held back."""
         carried, self._carried = self._carried, []
         return carried
 

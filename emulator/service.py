@@ -144,10 +144,9 @@ class EmulatorService:
         self.modelled_bus = (LockstepBus(config.bus, config.period_s, config.controller_compute_s, deferred=self._model_deferred)
                              if pacing is Pacing.LOCKSTEP else None)
         self.observed_bus = RealtimeBus(config.bus, config.period_s) if pacing is Pacing.REALTIME else None
-        for model in (self.modelled_bus, self.observed_bus):
+        for model in (m for m in (self.modelled_bus, self.observed_bus) if m is not None):  # the babblers on the wire
             for name, fault in self._babblers.items():
-                if model is not None:
-                    model.babble(name, babble_frame(fault, config.bus.fd), fault.at_s, fault.end_s)
+                model.babble(name, babble_frame(fault, config.bus.fd), fault.at_s, fault.end_s)
         self._model_codec = (BusCodec(config.db, [], config.heartbeat_messages(), config.counter_signal, config.crc_signal)
                              if self.modelled_bus is not None else None)
         self._t0 = self.clock()
