@@ -257,6 +257,17 @@ def test_canrig_bus_shows_which_bus_carries_each_rig_at_its_rate():
         assert len(declared) == 1 and "not its rate" not in declared[0], rig
 
 
+def test_canrig_bus_says_a_one_frame_per_node_set_needs_can_fd_and_how_much_it_saves():
+    done = subprocess.run([str(Path(sys.executable).parent / "canrig"), "bus", "--config",
+                           str(ROOT / "rigs" / "backlash_pair" / "emulator_per_node.toml")], capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    rows = [line for line in done.stdout.splitlines()[2:]]
+    assert sum("none: its 12-byte frames need CAN FD" in row for row in rows) == 3  # the three classic buses
+    declared = [row for row in rows if row.rstrip().endswith("| yes |")]
+    assert len(declared) == 1 and "42.4 %" in declared[0] and "622 us" in declared[0]  # against 54.4 % / 741 us
+
+
 def test_realtime_places_the_frames_where_the_emulator_met_them_and_reports_the_same_figures():
     bus = RealtimeBus(BusSpec(1_000_000, 5_000_000), 1e-3)
     sync, answer, command = frame(0x080, bytes(2)), frame(0x181, fd=True), frame(0x201, fd=True)
