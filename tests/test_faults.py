@@ -306,6 +306,42 @@ def test_the_plugin_writes_the_schedule_the_emulator_reads(tmp_path, emulator_co
                                                                                      {"fraction": 0.5})
 
 
+@pytest.mark.processes
+def test_a_realtime_babbler_floods_the_transport_at_the_wire_rate_and_fills_the_realtime_model(tmp_path, emulator_config) -> None:
+    """Realtime (250 Hz, both daemons as processes): a babbler on 0x7ff for 0.3 s of each life of
+    the machine sends one frame per frame time of the rig's CAN FD bus, by the wall clock; the realtime model places it
+    beside the loop's frames (the wire full in its cycles); the controller counts its frames as
+    an identifier outside its map, and never as a second producer of its own frames."""
+    import json
+    import subprocess
+    import sys
+
+    from emulator.faults import babble_frame
+    from test_control_loop import ROOT
+
+    faults = tmp_path / "faults.toml"
+    faults.write_text("seed = 1\n" + _babbler(0x7FF, 0.2, 0.3))
+    out = tmp_path / "out"
+    done = subprocess.run([sys.executable, "-m", "launcher.cli", "run", "step", "--pacing", "realtime", "--period", "0.004",
+                           "--L-fx", "0", "--duration", "1.0", "--faults", str(faults), "--out", str(out)],
+                          capture_output=True, text=True, timeout=300, cwd=ROOT)
+    emulator = json.loads((out / "emulator_L_fx_0.000.json").read_text())
+    step = json.loads((out / "step_L_fx_0.000.json").read_text())
+    if step["outcome"] == "feedback_lost":
+        pytest.skip(f"the machine did not hold 250 Hz realtime through the step: {step['reason']}")
+    assert done.returncode == 0 and step["outcome"] == "completed", done.stderr[-2000:]
+    frame_s = emulator_config.bus.wire_s(babble_frame(load_faults_from(tmp_path, emulator_config)[0], True))
+    # Each life of the machine (its start, the controller's NMT reset) plays the schedule from
+    # rig time 0: the babbler's window in every life that lasted into it (the last one outlives it).
+    starts = [p["at_s"] for p in emulator["power_ups"]]
+    lives = [b - a for a, b in zip(starts, starts[1:])] + [float("inf")]
+    expected = sum(max(0.0, min(0.5, life) - 0.2) / frame_s for life in lives)  # about 40 000 frames a second
+    assert abs(emulator["faults"][0]["hits"] - expected) <= len(lives)
+    assert emulator["bus_model"]["load_percent_per_cycle"]["max"] >= 99.0
+    assert 0 < step["frames"]["errors_by_id"]["0x7ff"] <= emulator["faults"][0]["hits"]
+    assert set(step["frames"]["errors"]) == {"unknown_id"}
+
+
 # ---- a plant parameter change on the other rigs (driven frame by frame, emulator alone) ---------
 
 RIGS_DIR = Path(__file__).resolve().parent.parent / "rigs"
