@@ -171,6 +171,7 @@ class ControlLoop:
         self._t0 = 0.0
         self._controlled_setpoints: dict[str, float] = {}  # the last closed-loop setpoints sent
         self._recording = False  # in a closed loop: its trace takes the last cycle's late answers
+        self._actual_roles = [role for role, d in config.drives.items() if d.actual_signal]  # traced actual values
         self.last_feedback = CycleFeedback()  # the latest cycle's (for a hold at the current position)
 
     def restart_clock(self) -> None:
@@ -388,7 +389,7 @@ class ControlLoop:
     def _record(self, t: float, feedback: CycleFeedback, held: dict[str, float], fresh: bool) -> None:
         measured = {role: feedback.sensors.get(role, NAN) for role in self.config.sensors}
         true = {role: feedback.evaluation.get(role, NAN) for role in self.config.evaluation}
-        actuals = {role: feedback.actuals.get(role, NAN) for role, d in self.config.drives.items() if d.actual_signal}
+        actuals = {role: feedback.actuals.get(role, NAN) for role in self._actual_roles}
         self.trace.append(t, self.reference(t), measured, true, dict(held), fresh, actuals)
 
     # ---- one cycle -----------------------------------------------------------------

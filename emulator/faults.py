@@ -29,6 +29,7 @@ from typing import Any, Callable
 import can
 
 from canwire.config import Section, load_toml
+from canwire.wiretime import FD_LENGTHS
 from emulator.config import EmulatorConfig
 from emulator import nmt_nodes
 from emulator.drives.cia402 import Emergency
@@ -61,7 +62,6 @@ WITHOUT_DURATION = ("lost_counts", "drive_fault")
 WITH_DURATION = ("bus_off", "babbling")
 BABBLE_BYTE = 0xAA  # a babbler's payload: the same frame again and again (CHOSEN: alternating bits)
 CLASSIC_LENGTHS = range(9)
-FD_LENGTHS = (*range(9), 12, 16, 20, 24, 32, 48, 64)
 
 
 @dataclass

@@ -10,6 +10,7 @@ from typing import Callable
 import numpy as np
 
 from canwire.pacing import Pacing
+from canwire.stats import distribution
 from controller.bus_io import ControllerBus
 from controller.config import BusMap
 from controller.fidelity import FidelityCase, compare, fidelity_case
@@ -91,15 +92,8 @@ def common_report(
         "skipped_slots": sum(r.timing.skipped_slots for item in identified for r in item.runs),
         # answers that came after their cycle's window, in the trace at their SYNC's row all the same
         "late_answers_recorded": sum(r.timing.late_frames_recorded for item in identified for r in item.runs),
-        "sync_lateness_us": _lateness_percentiles([r.timing for item in identified for r in item.runs]),
+        "sync_lateness_s": distribution([x for item in identified for r in item.runs for x in r.timing.sync_lateness_s]),
     }
-
-
-def _lateness_percentiles(timings: list) -> dict[str, float] | None:
-    lateness = np.concatenate([np.asarray(t.sync_lateness_s, dtype=float) for t in timings]) if timings else np.empty(0)
-    if lateness.size == 0:  # lockstep: no deadlines
-        return None
-    return {f"p{q}": float(np.percentile(lateness, q) * 1e6) for q in (50, 99)} | {"max": float(lateness.max() * 1e6)}
 
 
 def with_model_delay(config: BusMap, delay_s: float | None) -> BusMap:

@@ -38,7 +38,6 @@ def differential_mode_radius(config: BacklashControllerConfig) -> float:
     config = replace(config, command_limit=math.inf, master_nominal=replace(config.master_nominal, coulomb=0.0),
                      slave_nominal=replace(config.slave_nominal, coulomb=0.0))
     law = BilateralLaw(config)
-    law.reset()
     roles = law.roles
     nominal = {role: config.master_nominal if role == MASTER else config.slave_nominal for role in roles}
     motors = {role: _sampled_motor(nominal[role], period, delay) for role in roles}

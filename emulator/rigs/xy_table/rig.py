@@ -19,13 +19,13 @@ if TYPE_CHECKING:  # emulator.config finds rigs through the registry
 AXES = {"u_x": ("x", "x_m"), "u_y": ("y", "y_m")}  # plant input -> (axis, the quantity it moves)
 # What a fault may change on an axis (`x.coulomb_positive`, ...): its gain K [(m/s)/PWM#], its
 # time constant tau [s] (a heavier load), its friction levels [PWM#] (lubrication, wear).
-AXIS_PARAMETERS = ("gain", "time_constant_s", "stiction_positive", "stiction_negative", "coulomb_positive",
-                   "coulomb_negative")
+AXIS_OWN = ("gain", "time_constant_s")  # the rest are its friction levels
+AXIS_PARAMETERS = (*AXIS_OWN, "stiction_positive", "stiction_negative", "coulomb_positive", "coulomb_negative")
 
 
 def _axis_with(params: AxisParams, field: str, value: float) -> AxisParams:
     """The axis with one value changed (ValueError if no axis can have it)."""
-    if field in ("gain", "time_constant_s"):
+    if field in AXIS_OWN:
         return dataclasses.replace(params, **{field: value})
     return dataclasses.replace(params, friction=dataclasses.replace(params.friction, **{field: value}))
 
@@ -46,7 +46,7 @@ class XYTableRig(TickedRig):
     def parameter(self, name: str) -> float:
         axis, field = name.split(".")
         params = self.axes[axis]
-        return getattr(params if field in ("gain", "time_constant_s") else params.friction, field)
+        return getattr(params if field in AXIS_OWN else params.friction, field)
 
     @classmethod
     def check_parameter(cls, config: EmulatorConfig, name: str, value: float) -> None:
